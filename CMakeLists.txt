@@ -1,0 +1,40 @@
+cmake_minimum_required(VERSION 3.18)
+project(photopose VERSION 0.1.0 LANGUAGES C CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+option(PHOTOPOSE_BUILD_TESTS "Build the C++ tests (ctest)" ON)
+option(PHOTOPOSE_BUILD_BENCH "Build the C++ benchmarks" ON)
+option(PHOTOPOSE_BUILD_PYTHON "Build the pybind11 module photopose._core" ON)
+option(PHOTOPOSE_SANITIZE "Build with AddressSanitizer and UBSan" OFF)
+
+if(PHOTOPOSE_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(Threads REQUIRED)
+
+list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake)
+include(PhotoposeHelpers)
+
+if(PHOTOPOSE_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+endif()
+
+add_subdirectory(core)
+add_subdirectory(drivers)
+add_subdirectory(mocks)
+if(PHOTOPOSE_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
+if(PHOTOPOSE_BUILD_PYTHON)
+  add_subdirectory(bindings)
+endif()

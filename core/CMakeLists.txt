@@ -1,0 +1,1 @@
+photopose_add_subdirectories()

@@ -1,0 +1,5 @@
+import sys
+
+from photopose.cli import main
+
+sys.exit(main())

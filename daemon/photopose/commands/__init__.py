@@ -1,0 +1,1 @@
+"""Subcommands of the `photopose` CLI, one module each, discovered by photopose.cli."""
