@@ -4,6 +4,9 @@ The C++ core lives in ``photopose._core``; this package re-exports its public AP
 the command line, file formats, workflows and the daemon.
 """
 
+# Each area exports its public names in its own block, so parallel changes merge cleanly.
+
+# geometry (issue 2)
 from photopose._core import (  # noqa: F401
     DatumResult,
     Pose,
@@ -13,5 +16,15 @@ from photopose._core import (  # noqa: F401
     opk_from_rotation,
     rotation_from_opk,
 )
+
+# detection (issue 3)
+
+# camera models and resection (issue 4)
+
+# survey, hand-eye, end pose, correction (issue 5)
+
+# drivers (issue 6)
+
+# daemon (issue 7)
 
 __version__ = "0.1.0"

@@ -47,3 +47,11 @@ class DatumResult:
 def datum_transform(src: npt.ArrayLike, dst: npt.ArrayLike, scale: bool = False, weights: Optional[npt.ArrayLike] = None) -> DatumResult: ...
 def control_frame(cp1: npt.ArrayLike, cp2: npt.ArrayLike, cp3: npt.ArrayLike) -> Pose: ...
 def control_frame_fit(nominal: npt.ArrayLike, measured: npt.ArrayLike, weights: Optional[npt.ArrayLike] = None) -> DatumResult: ...
+
+# --- detection (issue 3) ---
+
+# --- camera models and resection (issue 4) ---
+
+# --- bundle adjustment (issue 5) ---
+
+# --- drivers (issue 6) ---
