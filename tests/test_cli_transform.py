@@ -65,3 +65,20 @@ def test_transform_missing_file_and_usage(pair, tmp_path):
     assert r.returncode == 2 and "nope.csv: file not found" in r.stderr
     assert run_cli("transform", "--from", a).returncode == 2
     assert run_cli("no-such-command").returncode == 2
+
+
+def test_point_and_field_files_round_trip(tmp_path):
+    from photopose.io import PointSet, TargetField, read_field, read_points, write_field, write_points
+
+    pts = PointSet(["CP1", "CP2"], np.array([[1.0, 2, 3], [4, 5, 6.5]]), np.full((2, 3), 0.015))
+    write_points(tmp_path / "p.csv", pts)
+    back = read_points(tmp_path / "p.csv")
+    assert back.names == pts.names
+    np.testing.assert_allclose(back.xyz, pts.xyz)
+    np.testing.assert_allclose(back.sigma, pts.sigma)
+    field = TargetField(np.array([177, 100001]), np.array([[1.0, 2, 3], [4, 5, 6]]))
+    write_field(tmp_path / "f.csv", field)
+    f2 = read_field(tmp_path / "f.csv")
+    assert f2.ids.tolist() == [177, 100001] and f2.sigma is None
+    np.testing.assert_allclose(f2.xyz, field.xyz)
+    assert [p.name for p in tmp_path.iterdir()] != [] and not any(p.name.endswith(".tmp") for p in tmp_path.iterdir())

@@ -162,26 +162,20 @@ def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[Any]:
         raise
 
 
-def write_points(path: str | os.PathLike, points: PointSet) -> None:
+def _write_table(path: str | os.PathLike, key: str, keys: list[str], xyz: np.ndarray, sigma: np.ndarray | None) -> None:
     with atomic_write(path) as f:
-        cols = ["name", "x", "y", "z"] + (["sx", "sy", "sz"] if points.sigma is not None else [])
-        f.write(",".join(cols) + "\n")
-        for i, name in enumerate(points.names):
-            vals = [f"{v:.6f}" for v in points.xyz[i]]
-            if points.sigma is not None:
-                vals += [f"{v:.6f}" for v in points.sigma[i]]
-            f.write(",".join([name] + vals) + "\n")
+        f.write(",".join([key, "x", "y", "z"] + (["sx", "sy", "sz"] if sigma is not None else [])) + "\n")
+        for i, k in enumerate(keys):
+            vals = [f"{v:.6f}" for v in xyz[i]] + ([f"{v:.6f}" for v in sigma[i]] if sigma is not None else [])
+            f.write(",".join([k] + vals) + "\n")
+
+
+def write_points(path: str | os.PathLike, points: PointSet) -> None:
+    _write_table(path, "name", points.names, points.xyz, points.sigma)
 
 
 def write_field(path: str | os.PathLike, field: TargetField) -> None:
-    with atomic_write(path) as f:
-        cols = ["id", "x", "y", "z"] + (["sx", "sy", "sz"] if field.sigma is not None else [])
-        f.write(",".join(cols) + "\n")
-        for i, tid in enumerate(field.ids):
-            vals = [f"{v:.6f}" for v in field.xyz[i]]
-            if field.sigma is not None:
-                vals += [f"{v:.6f}" for v in field.sigma[i]]
-            f.write(",".join([str(int(tid))] + vals) + "\n")
+    _write_table(path, "id", [str(int(i)) for i in field.ids], field.xyz, field.sigma)
 
 
 def read_json(path: str | os.PathLike) -> dict:
