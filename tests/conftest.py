@@ -13,7 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SAMPLES = ROOT.parent / "shared" / "samples"
+# ../shared/samples from the main checkout; worktrees (/work/wt/NAME) find it further up.
+SAMPLES = next((p / "shared" / "samples" for p in ROOT.parents if (p / "shared" / "samples").is_dir()), ROOT.parent / "shared" / "samples")
 
 
 def _children() -> set[int]:
