@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SAMPLES = ROOT.parent / "shared" / "samples"
+# Beside the checkout (/work/main), or two levels up from a worktree (/work/wt/<name>).
+SAMPLES = next((p for p in (ROOT.parent / "shared" / "samples", ROOT.parents[1] / "shared" / "samples") if p.is_dir()),
+               ROOT.parent / "shared" / "samples")
 
 
 def _children() -> set[int]:

@@ -18,6 +18,13 @@ from photopose._core import (  # noqa: F401
 )
 
 # detection (issue 3)
+from photopose._core import (  # noqa: F401
+    DetectionSummary,
+    Detections,
+    Detector,
+    detect,
+    valid_codes,
+)
 
 # camera models and resection (issue 4)
 

@@ -50,6 +50,44 @@ def control_frame_fit(nominal: npt.ArrayLike, measured: npt.ArrayLike, weights: 
 
 # --- detection (issue 3) ---
 
+class DetectionSummary:
+    components: int
+    rejected_size: int
+    rejected_edge: int
+    rejected_shape: int
+    ring_segments: int
+    rings_unread: int
+    targets: int
+    coded: int
+    noise_sigma: float
+    background_median: float
+
+class Detections:
+    """Targets of one frame; row i of every array is target i."""
+
+    ids: npt.NDArray[np.int64]
+    xy: Array
+    axes: Array
+    angle_deg: Array
+    area: Array
+    peak: Array
+    quality: Array
+    background: Array
+    coded: npt.NDArray[np.bool_]
+    summary: DetectionSummary
+    def __len__(self) -> int: ...
+
+class Detector:
+    """Reusable detector (keeps its buffers between frames)."""
+
+    def __init__(self, bits: int = 14, **options: object) -> None: ...
+    @property
+    def bits(self) -> int: ...
+    def detect(self, image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16]) -> Detections: ...
+
+def detect(image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16], bits: int = 14, **options: object) -> Detections: ...
+def valid_codes(bits: int = 14) -> list[int]: ...
+
 # --- camera models and resection (issue 4) ---
 
 # --- bundle adjustment (issue 5) ---

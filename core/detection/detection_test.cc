@@ -1,0 +1,157 @@
+#include "detection/detector.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <random>
+#include <stdexcept>
+
+namespace photopose {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+
+TEST(Codes, ValidCountsMatchSpec) {
+  // SPEC.md §3.
+  EXPECT_EQ(ValidCodes(8).size(), 13u);
+  EXPECT_EQ(ValidCodes(10).size(), 42u);
+  EXPECT_EQ(ValidCodes(12).size(), 147u);
+  EXPECT_EQ(ValidCodes(14).size(), 516u);
+  EXPECT_EQ(ValidCodes(16).size(), 1861u);
+  EXPECT_FALSE(IsValidCode(0x3fff, 14));  // the full ring is not counted by SPEC
+  EXPECT_THROW(ValidCodes(9), std::invalid_argument);
+}
+
+TEST(Codes, RotationInvariant) {
+  for (std::uint32_t c : ValidCodes(14)) {
+    std::uint32_t w = c;
+    for (int k = 0; k < 14; ++k) {
+      EXPECT_EQ(CodeFromWord(w, 14), c);
+      w = ((w << 1) | (w >> 13)) & 0x3fff;
+    }
+  }
+  EXPECT_FALSE(IsValidCode(0b11, 14));           // no opposite pair
+  EXPECT_FALSE(IsValidCode(0b110, 14));          // not the minimum rotation (0b11)
+  EXPECT_FALSE(IsValidCode((1u << 7) | 1u | 2u, 14));  // odd popcount
+  EXPECT_TRUE(IsValidCode((1u << 7) | 1u, 14));        // 0 and 7 are opposite
+}
+
+// Supersampled (8x8) target on a dark background, counter-clockwise bits as on screen.
+struct Scene {
+  int w = 320, h = 240;
+  std::vector<std::uint8_t> img;
+  Scene() : img(w * h, 12) {}
+  void Target(double cx, double cy, double r, std::uint32_t word, int bits, double rot, double level = 200) {
+    const int ext = static_cast<int>(3.2 * r) + 2;
+    for (int y = int(cy) - ext; y <= int(cy) + ext; ++y)
+      for (int x = int(cx) - ext; x <= int(cx) + ext; ++x) {
+        if (x < 0 || y < 0 || x >= w || y >= h) continue;
+        double cov = 0;
+        for (int j = 0; j < 8; ++j)
+          for (int i = 0; i < 8; ++i) {
+            const double dx = x - 0.5 + (i + 0.5) / 8 - cx, dy = y - 0.5 + (j + 0.5) / 8 - cy;
+            const double rho = std::hypot(dx, dy) / r;
+            bool on = rho <= 1;
+            if (word && rho >= 2 && rho <= 3) {
+              double phi = std::atan2(-dy, dx) - rot;
+              phi = std::fmod(phi + 8 * kPi, 2 * kPi);
+              const int k = static_cast<int>(phi / (2 * kPi) * bits) % bits;
+              on = (word >> k) & 1;
+            }
+            cov += on;
+          }
+        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
+      }
+  }
+  ImageView<std::uint8_t> View() const { return {img.data(), w, h, w}; }
+};
+
+TEST(Detector, PlainAndCodedTargets) {
+  Scene s;
+  const std::uint32_t code = ValidCodes(14)[100];
+  const std::uint32_t word = ((code << 3) | (code >> 11)) & 0x3fff;  // any rotation
+  s.Target(80.3, 90.7, 7.0, word, 14, 0.3);
+  s.Target(230.6, 150.2, 4.5, 0, 14, 0);
+  Detector det;
+  const DetectionResult& r = det.Detect(s.View());
+  ASSERT_EQ(r.targets.size(), 2u) << "ring segments must not be reported";
+  const Target& coded = r.targets[0];
+  EXPECT_EQ(coded.id, static_cast<std::int64_t>(code));
+  EXPECT_NEAR(coded.x, 80.3, 0.02);
+  EXPECT_NEAR(coded.y, 90.7, 0.02);
+  EXPECT_NEAR(coded.a, 7.0, 0.3);
+  const Target& plain = r.targets[1];
+  EXPECT_EQ(plain.id, -1);
+  EXPECT_NEAR(plain.x, 230.6, 0.02);
+  EXPECT_NEAR(plain.y, 150.2, 0.02);
+  EXPECT_EQ(r.summary.coded, 1);
+}
+
+TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {
+  // Reading clockwise would give the mirror code; check the direction with an asymmetric code.
+  const int bits = 14;
+  for (std::uint32_t code : ValidCodes(bits)) {
+    std::uint32_t mirror = 0;
+    for (int k = 0; k < bits; ++k)
+      if ((code >> k) & 1) mirror |= 1u << (bits - 1 - k);
+    if (CodeFromWord(mirror, bits) == code) continue;
+    Scene s;
+    s.Target(160.2, 120.4, 8.0, code, bits, 1.0);
+    Detector det;
+    const DetectionResult& r = det.Detect(s.View());
+    ASSERT_EQ(r.targets.size(), 1u);
+    EXPECT_EQ(r.targets[0].id, static_cast<std::int64_t>(code));
+    return;
+  }
+}
+
+TEST(Detector, RingCutByEdgeHasNoId) {
+  Scene s;
+  s.Target(18.0, 120.0, 6.0, ValidCodes(14)[7], 14, 0);  // ring reaches x = 0
+  Detector det;
+  const DetectionResult& r = det.Detect(s.View());
+  for (const Target& t : r.targets) EXPECT_EQ(t.id, -1);
+  EXPECT_LE(r.targets.size(), 1u);
+}
+
+TEST(Detector, FeaturelessFramesGiveNothing) {
+  Detector det;
+  for (int value : {0, 255}) {
+    std::vector<std::uint8_t> img(200 * 100, static_cast<std::uint8_t>(value));
+    EXPECT_TRUE(det.Detect(ImageView<std::uint8_t>{img.data(), 200, 100, 200}).targets.empty());
+  }
+  std::mt19937 rng(1);
+  std::vector<std::uint16_t> noise(300 * 200);
+  for (auto& v : noise) v = static_cast<std::uint16_t>(rng());
+  EXPECT_TRUE(det.Detect(ImageView<std::uint16_t>{noise.data(), 300, 200, 300}).targets.empty());
+}
+
+TEST(Detector, BadInput) {
+  DetectionOptions o;
+  o.bits = 7;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  EXPECT_THROW(Detector{o}, std::invalid_argument);
+  o = DetectionOptions();
+  o.centre_method = "median";
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  Detector det;
+  EXPECT_THROW(det.Detect(ImageView<std::uint8_t>{nullptr, 10, 10, 10}), std::invalid_argument);
+  std::vector<std::uint8_t> img(100);
+  EXPECT_THROW(det.Detect(ImageView<std::uint8_t>{img.data(), 10, 10, 5}), std::invalid_argument);
+  EXPECT_TRUE(det.Detect(ImageView<std::uint8_t>{img.data(), 3, 3, 3}).targets.empty());
+}
+
+TEST(Detector, SixteenBit) {
+  Scene s;
+  s.Target(100.25, 100.75, 5.0, 0, 14, 0);
+  std::vector<std::uint16_t> img16(s.img.size());
+  for (std::size_t i = 0; i < img16.size(); ++i) img16[i] = static_cast<std::uint16_t>(s.img[i] * 257);
+  Detector det;
+  const DetectionResult& r = det.Detect(ImageView<std::uint16_t>{img16.data(), s.w, s.h, s.w});
+  ASSERT_EQ(r.targets.size(), 1u);
+  EXPECT_NEAR(r.targets[0].x, 100.25, 0.02);
+  EXPECT_NEAR(r.targets[0].y, 100.75, 0.02);
+}
+
+}  // namespace
+}  // namespace photopose

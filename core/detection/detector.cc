@@ -1,0 +1,609 @@
+#include "detection/detector.h"
+
+#include <Eigen/Dense>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "common/check.h"
+#include "common/units.h"
+
+namespace photopose {
+
+void DetectionOptions::Check() const {
+  PHOTOPOSE_CHECK(bits >= 8 && bits <= 20 && bits % 2 == 0, "bits must be even and in 8..20, got ", bits);
+  PHOTOPOSE_CHECK(cell_px >= 8 && cell_px <= 1024, "cell_px must be in 8..1024, got ", cell_px);
+  PHOTOPOSE_CHECK(threshold_sigma > 0 && std::isfinite(threshold_sigma), "threshold_sigma must be > 0");
+  PHOTOPOSE_CHECK(min_contrast >= 0 && std::isfinite(min_contrast), "min_contrast must be >= 0");
+  PHOTOPOSE_CHECK(min_radius_px >= 1.0 && min_radius_px < max_radius_px, "need 1 <= min_radius_px < max_radius_px");
+  PHOTOPOSE_CHECK(max_radius_px <= 1000, "max_radius_px must be <= 1000");
+  PHOTOPOSE_CHECK(max_axis_ratio >= 1.0, "max_axis_ratio must be >= 1");
+  PHOTOPOSE_CHECK(max_edge_rms > 0 && edge_rms_floor_px > 0, "max_edge_rms and edge_rms_floor_px must be > 0");
+  PHOTOPOSE_CHECK(min_decode_radius_px >= 1.0, "min_decode_radius_px must be >= 1");
+  PHOTOPOSE_CHECK(min_ring_contrast > 0 && min_ring_contrast < 1, "min_ring_contrast must be in (0, 1)");
+  PHOTOPOSE_CHECK(centre_method == "centroid" || centre_method == "ellipse",
+                  "centre_method must be 'centroid' or 'ellipse', got '", centre_method, "'");
+}
+
+// ---------------------------------------------------------------- codes
+
+std::uint32_t CodeFromWord(std::uint32_t word, int bits) {
+  const std::uint32_t mask = (bits >= 32) ? ~0u : ((1u << bits) - 1u);
+  word &= mask;
+  std::uint32_t best = word;
+  for (int k = 1; k < bits; ++k) {
+    word = ((word >> 1) | (word << (bits - 1))) & mask;
+    best = std::min(best, word);
+  }
+  return best;
+}
+
+bool IsValidCode(std::uint32_t code, int bits) {
+  if (bits < 8 || bits > 20 || bits % 2 || code >> bits) return false;
+  // The full ring (all bits set) has no sector boundaries; SPEC.md's counts leave it out.
+  if (code == (1u << bits) - 1u || CodeFromWord(code, bits) != code) return false;
+  if (__builtin_popcount(code) % 2) return false;
+  const int half = bits / 2;
+  const std::uint32_t low = code & ((1u << half) - 1u);
+  return (low & (code >> half)) != 0;
+}
+
+std::vector<std::uint32_t> ValidCodes(int bits) {
+  PHOTOPOSE_CHECK(bits >= 8 && bits <= 20 && bits % 2 == 0, "bits must be even and in 8..20, got ", bits);
+  std::vector<std::uint32_t> codes;
+  for (std::uint32_t c = 0; c < (1u << bits); ++c)
+    if (IsValidCode(c, bits)) codes.push_back(c);
+  return codes;
+}
+
+// ---------------------------------------------------------------- detector
+
+namespace {
+
+// Bilinear interpolation; the caller keeps (x, y) inside [0, w-1] x [0, h-1].
+template <typename T>
+inline float Sample(const ImageView<T>& im, double x, double y) {
+  const int x0 = std::min(static_cast<int>(x), im.width - 2);
+  const int y0 = std::min(static_cast<int>(y), im.height - 2);
+  const float fx = static_cast<float>(x - x0), fy = static_cast<float>(y - y0);
+  const T* p = im.data + y0 * im.stride + x0;
+  const float top = p[0] + fx * (float(p[1]) - float(p[0]));
+  const float bot = p[im.stride] + fx * (float(p[im.stride + 1]) - float(p[im.stride]));
+  return top + fy * (bot - top);
+}
+
+// The affine map of the dot's ellipse: p = c + A·(ρ cos φ, −ρ sin φ). A = R(θ)·diag(a, b) has
+// det > 0 and (cos φ, −sin φ) turns counter-clockwise on screen (y down) as φ grows, so
+// increasing φ is counter-clockwise as seen on the target's face (SPEC.md §3).
+struct Affine {
+  double cx, cy, m00, m01, m10, m11;
+  Affine(const Target& t) : cx(t.x), cy(t.y) {
+    const double c = std::cos(t.angle_rad), s = std::sin(t.angle_rad);
+    m00 = c * t.a; m01 = -s * t.b; m10 = s * t.a; m11 = c * t.b;
+  }
+  void Map(double rho, double cphi, double sphi, double* x, double* y) const {
+    const double u = rho * cphi, v = -rho * sphi;
+    *x = cx + m00 * u + m01 * v;
+    *y = cy + m10 * u + m11 * v;
+  }
+  // Normalised radius of an image point (1 on the ellipse).
+  double Rho(double x, double y) const {
+    const double dx = x - cx, dy = y - cy, det = m00 * m11 - m01 * m10;
+    const double u = (m11 * dx - m01 * dy) / det, v = (-m10 * dx + m00 * dy) / det;
+    return std::sqrt(u * u + v * v);
+  }
+};
+
+float Percentile(float* begin, float* end, double q) {
+  if (begin == end) return 0.f;
+  float* nth = begin + static_cast<std::ptrdiff_t>(q * (end - begin - 1) + 0.5);
+  std::nth_element(begin, nth, end);
+  return *nth;
+}
+
+}  // namespace
+
+Detector::Detector(const DetectionOptions& options) : options_(options) { options_.Check(); }
+
+const DetectionResult& Detector::Detect(const ImageView<std::uint8_t>& image) { return Process(image); }
+const DetectionResult& Detector::Detect(const ImageView<std::uint16_t>& image) { return Process(image); }
+
+DetectionResult DetectTargets(const ImageView<std::uint8_t>& image, const DetectionOptions& options) {
+  return Detector(options).Detect(image);
+}
+DetectionResult DetectTargets(const ImageView<std::uint16_t>& image, const DetectionOptions& options) {
+  return Detector(options).Detect(image);
+}
+
+int Detector::Find(int i) {
+  while (parent_[i] != i) {
+    parent_[i] = parent_[parent_[i]];
+    i = parent_[i];
+  }
+  return i;
+}
+
+double Detector::BackgroundAt(double x, double y) const {
+  const double cell = options_.cell_px;
+  const double u = std::clamp(x / cell - 0.5 + 0.5 / cell, 0.0, grid_w_ - 1.0);
+  const double v = std::clamp(y / cell - 0.5 + 0.5 / cell, 0.0, grid_h_ - 1.0);
+  const int i = std::min(static_cast<int>(u), grid_w_ - 2 < 0 ? 0 : grid_w_ - 2);
+  const int j = std::min(static_cast<int>(v), grid_h_ - 2 < 0 ? 0 : grid_h_ - 2);
+  const int i1 = std::min(i + 1, grid_w_ - 1), j1 = std::min(j + 1, grid_h_ - 1);
+  const double fu = u - i, fv = v - j;
+  const float* g = grid_bg_.data();
+  const double top = g[j * grid_w_ + i] * (1 - fu) + g[j * grid_w_ + i1] * fu;
+  const double bot = g[j1 * grid_w_ + i] * (1 - fu) + g[j1 * grid_w_ + i1] * fu;
+  return top * (1 - fv) + bot * fv;
+}
+
+template <typename T>
+const DetectionResult& Detector::Process(const ImageView<T>& image) {
+  PHOTOPOSE_CHECK(image.data != nullptr && image.width > 0 && image.height > 0, "empty image");
+  PHOTOPOSE_CHECK(image.stride >= image.width, "stride ", image.stride, " < width ", image.width);
+  result_.targets.clear();
+  result_.summary = DetectionSummary();
+  if (image.width < 8 || image.height < 8) return result_;
+
+  Background(image);
+  Segment(image);
+
+  DetectionSummary& s = result_.summary;
+  cands_.clear();
+  for (const Component& c : comps_) {
+    const double r_max = options_.max_radius_px;
+    const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
+    if (c.area < min_area || c.x1 - c.x0 > 2 * r_max + 4 || c.y1 - c.y0 > 2 * r_max + 4) {
+      ++s.rejected_size;
+      continue;
+    }
+    if (c.edge) {
+      ++s.rejected_edge;
+      continue;
+    }
+    Candidate cand;
+    if (Measure(image, c, &cand)) cands_.push_back(cand);
+  }
+  // Largest first: a dot with a code ring claims the smaller blobs inside its ring zone.
+  std::sort(cands_.begin(), cands_.end(), [](const Candidate& p, const Candidate& q) { return p.t.area > q.t.area; });
+  for (std::size_t i = 0; i < cands_.size(); ++i) {
+    Candidate& d = cands_[i];
+    if (d.suppressed) continue;
+    Decode(image, &d);
+    if (!d.t.coded) continue;
+    const Affine aff(d.t);
+    const double reach = 3.8 * d.t.a;
+    for (std::size_t j = i + 1; j < cands_.size(); ++j) {
+      Candidate& e = cands_[j];
+      if (e.suppressed || std::abs(e.t.x - d.t.x) > reach || std::abs(e.t.y - d.t.y) > reach) continue;
+      const double rho = aff.Rho(e.t.x, e.t.y);
+      if (rho > 1.2 && rho < 3.8) {
+        e.suppressed = true;
+        ++s.ring_segments;
+      }
+    }
+  }
+  for (Candidate& c : cands_) {
+    if (c.suppressed) continue;
+    Centroid(image, &c);
+    result_.targets.push_back(c.t);
+    if (c.t.id >= 0) ++s.coded;
+  }
+  std::sort(result_.targets.begin(), result_.targets.end(),
+            [](const Target& p, const Target& q) { return p.y < q.y || (p.y == q.y && p.x < q.x); });
+  s.targets = static_cast<int>(result_.targets.size());
+  return result_;
+}
+
+// Background per grid cell: the median of a sparse sample (targets cover a small part of a
+// cell), then a 3x3 median over cells so that a cell filled by one large target still gets
+// the background around it. Noise σ: the median over cells of 1.4826·MAD.
+template <typename T>
+void Detector::Background(const ImageView<T>& im) {
+  const int cell = options_.cell_px;
+  const int step = std::max(1, cell / 8);
+  grid_w_ = (im.width + cell - 1) / cell;
+  grid_h_ = (im.height + cell - 1) / cell;
+  grid_bg_.resize(grid_w_ * grid_h_);
+  grid_tmp_.resize(grid_w_ * grid_h_);
+  noise_.resize(grid_w_ * grid_h_);
+  samples_.resize((cell / step + 1) * (cell / step + 1));
+  for (int gy = 0; gy < grid_h_; ++gy) {
+    for (int gx = 0; gx < grid_w_; ++gx) {
+      int n = 0;
+      const int y1 = std::min(im.height, (gy + 1) * cell), x1 = std::min(im.width, (gx + 1) * cell);
+      for (int y = gy * cell + step / 2; y < y1; y += step)
+        for (int x = gx * cell + step / 2; x < x1; x += step) samples_[n++] = im(x, y);
+      if (n == 0) samples_[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
+      const float med = Percentile(samples_.data(), samples_.data() + n, 0.5);
+      for (int k = 0; k < n; ++k) samples_[k] = std::abs(samples_[k] - med);
+      grid_tmp_[gy * grid_w_ + gx] = med;
+      noise_[gy * grid_w_ + gx] = 1.4826f * Percentile(samples_.data(), samples_.data() + n, 0.5);
+    }
+  }
+  for (int gy = 0; gy < grid_h_; ++gy) {
+    for (int gx = 0; gx < grid_w_; ++gx) {
+      int n = 0;
+      for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
+        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) samples_[n++] = grid_tmp_[j * grid_w_ + i];
+      grid_bg_[gy * grid_w_ + gx] = Percentile(samples_.data(), samples_.data() + n, 0.5);
+    }
+  }
+  std::copy(grid_bg_.begin(), grid_bg_.end(), grid_tmp_.begin());
+  result_.summary.background_median = Percentile(grid_tmp_.data(), grid_tmp_.data() + grid_tmp_.size(), 0.5);
+  result_.summary.noise_sigma = std::max(0.5f, Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5));
+}
+
+// Threshold, run-length encoding and union-find in one pass over the rows. The threshold
+// row is re-interpolated every 4 rows (the grid varies over tens of rows); the compare
+// loop has no branch and vectorises, and background words of 8 mask bytes are skipped.
+template <typename T>
+void Detector::Segment(const ImageView<T>& im) {
+  const int W = im.width, H = im.height, cell = options_.cell_px;
+  const double offset = std::max(options_.threshold_sigma * result_.summary.noise_sigma, options_.min_contrast);
+  const double maxval = std::numeric_limits<T>::max();
+  thr_row_f_.resize(grid_w_);
+  thr_row_.resize(W);
+  mask_row_.resize(W + 8);
+  runs_.clear();
+  parent_.clear();
+  int prev_begin = 0, prev_end = 0;
+  for (int y = 0; y < H; ++y) {
+    if (y % 4 == 0) {
+      const double v = std::clamp((y + 2.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
+      const int j = std::min(static_cast<int>(v), std::max(0, grid_h_ - 2));
+      const int j1 = std::min(j + 1, grid_h_ - 1);
+      const float fv = static_cast<float>(v - j);
+      for (int i = 0; i < grid_w_; ++i)
+        thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv;
+      for (int x = 0; x < W; ++x) {
+        const double u = std::clamp((x + 0.5) / cell - 0.5, 0.0, grid_w_ - 1.0);
+        const int i = std::min(static_cast<int>(u), std::max(0, grid_w_ - 2));
+        const int i1 = std::min(i + 1, grid_w_ - 1);
+        const double t = thr_row_f_[i] + (u - i) * (thr_row_f_[i1] - thr_row_f_[i]) + offset;
+        thr_row_[x] = static_cast<std::uint16_t>(std::min(maxval, std::floor(t)));
+      }
+    }
+    const T* row = im.data + y * im.stride;
+    std::uint8_t* mask = mask_row_.data();
+    const std::uint16_t* thr = thr_row_.data();
+    for (int x = 0; x < W; ++x) mask[x] = row[x] > thr[x];
+    std::fill(mask + W, mask + W + 8, 0);
+
+    const int cur_begin = static_cast<int>(runs_.size());
+    for (int x = 0; x < W;) {
+      std::uint64_t word;
+      std::memcpy(&word, mask + x, 8);
+      if (word == 0) {
+        x += 8;
+        continue;
+      }
+      while (!mask[x]) ++x;
+      const int x0 = x;
+      while (x < W && mask[x]) ++x;
+      runs_.push_back({y, x0, x - 1});
+      parent_.push_back(static_cast<int>(parent_.size()));
+    }
+    const int cur_end = static_cast<int>(runs_.size());
+    // 8-connected: runs touch if their x ranges overlap after growing one of them by 1.
+    int p = prev_begin;
+    for (int r = cur_begin; r < cur_end; ++r) {
+      while (p < prev_end && runs_[p].x1 < runs_[r].x0 - 1) ++p;
+      for (int q = p; q < prev_end && runs_[q].x0 <= runs_[r].x1 + 1; ++q) {
+        const int a = Find(r), b = Find(q);
+        if (a != b) parent_[std::max(a, b)] = std::min(a, b);
+      }
+    }
+    prev_begin = cur_begin;
+    prev_end = cur_end;
+  }
+
+  // Components, with their runs grouped (counting sort by label).
+  const int n_runs = static_cast<int>(runs_.size());
+  label_.assign(n_runs, -1);
+  comps_.clear();
+  for (int i = 0; i < n_runs; ++i) {
+    const int root = Find(i);
+    if (label_[root] < 0) {
+      label_[root] = static_cast<int>(comps_.size());
+      comps_.push_back({runs_[i].x0, runs_[i].x1, runs_[i].y, runs_[i].y, 0, 0, 0, false});
+    }
+    const int l = label_[root];
+    label_[i] = l;
+    Component& c = comps_[l];
+    const Run& r = runs_[i];
+    c.x0 = std::min(c.x0, r.x0);
+    c.x1 = std::max(c.x1, r.x1);
+    c.y1 = r.y;
+    c.area += r.x1 - r.x0 + 1;
+    ++c.run_count;
+    c.edge = c.edge || r.x0 == 0 || r.x1 == W - 1 || r.y == 0 || r.y == H - 1;
+  }
+  int offset_runs = 0;
+  for (Component& c : comps_) {
+    c.run_begin = offset_runs;
+    offset_runs += c.run_count;
+    c.run_count = 0;
+  }
+  order_.resize(n_runs);
+  for (int i = 0; i < n_runs; ++i) {
+    Component& c = comps_[label_[i]];
+    order_[c.run_begin + c.run_count++] = i;
+  }
+  result_.summary.components = static_cast<int>(comps_.size());
+}
+
+// Shape of one component: the half-maximum level between its local background and its peak,
+// sub-pixel edge points where that level is crossed between 4-neighbours, and a least-squares
+// conic through them. Rejects what is not a clean ellipse.
+template <typename T>
+bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* out) {
+  DetectionSummary& s = result_.summary;
+  const int wx0 = c.x0 - 1, wy0 = c.y0 - 1;
+  const int ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
+  blob_mask_.assign(static_cast<std::size_t>(ww) * wh, 0);
+  double peak = 0;
+  for (int k = 0; k < c.run_count; ++k) {
+    const Run& r = runs_[order_[c.run_begin + k]];
+    const T* row = im.data + r.y * im.stride;
+    std::uint8_t* m = blob_mask_.data() + (r.y - wy0) * ww - wx0;
+    for (int x = r.x0; x <= r.x1; ++x) {
+      m[x] = 1;
+      peak = std::max(peak, double(row[x]));
+    }
+  }
+  const double bg = BackgroundAt(0.5 * (c.x0 + c.x1), 0.5 * (c.y0 + c.y1));
+  const double half = bg + 0.5 * (peak - bg);
+  // Half-maximum set (mask value 2) and its moments.
+  double n = 0, sx = 0, sy = 0;
+  for (int y = 1; y < wh - 1; ++y)
+    for (int x = 1; x < ww - 1; ++x) {
+      std::uint8_t& m = blob_mask_[y * ww + x];
+      if (m && im(wx0 + x, wy0 + y) >= half) {
+        m = 2;
+        n += 1;
+        sx += x;
+        sy += y;
+      }
+    }
+  const double r_min = options_.min_radius_px;
+  if (n < kPi * r_min * r_min) {
+    ++s.rejected_size;
+    return false;
+  }
+  const double mx = sx / n, my = sy / n, scale = std::sqrt(n / kPi);
+  // Sub-pixel edge points, centred on the centroid and scaled by the equivalent radius.
+  edge_x_.clear();
+  edge_y_.clear();
+  static const int kDx[4] = {1, -1, 0, 0}, kDy[4] = {0, 0, 1, -1};
+  for (int y = 1; y < wh - 1; ++y)
+    for (int x = 1; x < ww - 1; ++x) {
+      if (blob_mask_[y * ww + x] != 2) continue;
+      const double ip = im(wx0 + x, wy0 + y);
+      for (int d = 0; d < 4; ++d) {
+        const int qx = x + kDx[d], qy = y + kDy[d];
+        if (blob_mask_[qy * ww + qx] == 2) continue;
+        const double iq = im(wx0 + qx, wy0 + qy);
+        const double t = ip > iq ? std::clamp((ip - half) / (ip - iq), 0.0, 1.0) : 0.5;
+        edge_x_.push_back((x + t * kDx[d] - mx) / scale);
+        edge_y_.push_back((y + t * kDy[d] - my) / scale);
+      }
+    }
+  const int ne = static_cast<int>(edge_x_.size());
+  if (ne < 8) {
+    ++s.rejected_shape;
+    return false;
+  }
+  // Conic A x² + B xy + C y² + D x + E y = 1 (least squares; coordinates are O(1)).
+  Eigen::Matrix<double, 5, 5> N = Eigen::Matrix<double, 5, 5>::Zero();
+  Eigen::Matrix<double, 5, 1> rhs = Eigen::Matrix<double, 5, 1>::Zero();
+  for (int k = 0; k < ne; ++k) {
+    const double x = edge_x_[k], y = edge_y_[k];
+    const Eigen::Matrix<double, 5, 1> row(x * x, x * y, y * y, x, y);
+    N.selfadjointView<Eigen::Lower>().rankUpdate(row);
+    rhs += row;
+  }
+  const Eigen::Matrix<double, 5, 1> q = N.selfadjointView<Eigen::Lower>().ldlt().solve(rhs);
+  const double A = q[0], B = q[1], C = q[2], D = q[3], E = q[4];
+  const double disc = 4 * A * C - B * B;
+  if (!(disc > 1e-12) || !std::isfinite(disc)) {
+    ++s.rejected_shape;
+    return false;
+  }
+  // Centre: gradient zero. Then (p−c)ᵀ M (p−c) = 1 + cᵀ M c with M = [[A, B/2], [B/2, C]].
+  const double ex = (B * E - 2 * C * D) / disc, ey = (B * D - 2 * A * E) / disc;
+  const double k = 1 + A * ex * ex + B * ex * ey + C * ey * ey;
+  if (!(k > 0)) {
+    ++s.rejected_shape;
+    return false;
+  }
+  const double tr = A + C, dif = std::sqrt((A - C) * (A - C) + B * B);
+  const double l_small = 0.5 * (tr - dif), l_big = 0.5 * (tr + dif);
+  if (!(l_small > 0)) {
+    ++s.rejected_shape;
+    return false;
+  }
+  const double a = scale * std::sqrt(k / l_small), b = scale * std::sqrt(k / l_big);
+  // Major axis: eigenvector of M for the small eigenvalue.
+  double angle = 0.5 * std::atan2(B, A - C) + 0.5 * kPi;
+  if (angle > 0.5 * kPi) angle -= kPi;
+  const double r_eq = std::sqrt(a * b);
+  // Distance of edge points from the conic, approximately (ρ − 1)·r in px.
+  double ss = 0;
+  for (int i = 0; i < ne; ++i) {
+    const double x = edge_x_[i] - ex, y = edge_y_[i] - ey;
+    const double rho = std::sqrt(std::max(0.0, (A * x * x + B * x * y + C * y * y) / k));
+    ss += (rho - 1) * (rho - 1);
+  }
+  const double edge_rms_px = std::sqrt(ss / ne) * r_eq;
+  const double limit = std::max(options_.edge_rms_floor_px, options_.max_edge_rms * r_eq);
+  const double fill = n / (kPi * a * b);
+  if (r_eq < r_min || r_eq > options_.max_radius_px) {
+    ++s.rejected_size;
+    return false;
+  }
+  if (edge_rms_px > limit || a > options_.max_axis_ratio * b || fill < 0.8 || fill > 1.25) {
+    ++s.rejected_shape;
+    return false;
+  }
+  Target& t = out->t;
+  t = Target();
+  t.x = wx0 + mx + scale * ex;
+  t.y = wy0 + my + scale * ey;
+  t.a = a;
+  t.b = b;
+  t.angle_rad = angle;
+  t.area = n;
+  t.peak = peak;
+  t.background = bg;
+  t.quality = std::clamp(1.0 - edge_rms_px / limit, 0.0, 1.0);
+  out->half_level = half;
+  out->suppressed = false;
+  return true;
+}
+
+// Reads the code ring in the dot's normalised frame. Three concentric profiles (2.25r, 2.5r,
+// 2.75r) of 8 samples per sector; the sector phase is the one whose sector cores are furthest
+// from the mid level. A bit is accepted only if the core samples of all three profiles agree
+// with margin, and the dark annulus (1.5r) must be dark all round. The dark level is the
+// median of the annulus and the outside (3.45r); the outside itself may hold parts of a
+// neighbour's ring (targets on the samples are that close), so it is not required dark.
+template <typename T>
+void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
+  Target& t = cand->t;
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  constexpr int kProfiles = 5;  // code ring at 3 radii, then the annulus and the outside
+  static const double kRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
+  ring_.resize(kProfiles * NA);
+  const Affine aff(t);
+  bool inside = true;
+  int n_in = 0;
+  for (int j = 0; j < NA; ++j) {
+    const double phi = 2 * kPi * (j + 0.5) / NA, cp = std::cos(phi), sp = std::sin(phi);
+    for (int p = 0; p < kProfiles; ++p) {
+      double x, y;
+      aff.Map(kRho[p], cp, sp, &x, &y);
+      float v = std::numeric_limits<float>::quiet_NaN();
+      if (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1) {
+        v = Sample(im, x, y);
+        ++n_in;
+      } else {
+        inside = false;
+      }
+      ring_[p * NA + j] = v;
+    }
+  }
+  // Ring present: the brightest tenth of the code-ring samples is well above background,
+  // relative to the dot's own brightness (same retro-reflective material).
+  float* prof = ring_.data() + NA;  // 2.5r profile
+  samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
+  int m = 0;
+  for (int j = 0; j < NA; ++j)
+    if (!std::isnan(prof[j])) samples_[m++] = prof[j];
+  if (m < NA / 4) return;
+  const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
+  const double dot = t.peak - t.background;
+  if (!(dot > 0) || ring_hi - t.background < options_.min_ring_contrast * dot) return;
+  t.coded = true;
+  DetectionSummary& s = result_.summary;
+  if (!options_.decode) return;
+  if (!inside || t.b < options_.min_decode_radius_px) {
+    ++s.rings_unread;
+    return;
+  }
+  m = 0;
+  for (int j = 0; j < 2 * NA; ++j) samples_[m++] = ring_[3 * NA + j];
+  const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
+  const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
+  for (int j = 0; j < NA; ++j) {
+    if (ring_[3 * NA + j] > dark + 0.3 * contrast) {
+      ++s.rings_unread;
+      return;
+    }
+  }
+  // Phase: sector k covers samples [o + NS k, o + NS (k+1)); its core skips 2 at each end.
+  int best_o = 0;
+  double best_score = -1;
+  for (int o = 0; o < NS; ++o) {
+    double score = 0;
+    for (int k = 0; k < N; ++k) {
+      double sum = 0;
+      for (int i = 2; i < NS - 2; ++i) sum += prof[(o + NS * k + i) % NA];
+      score += std::abs(sum / (NS - 4) - mid);
+    }
+    if (score > best_score) best_score = score, best_o = o;
+  }
+  const double margin = 0.2 * contrast;
+  std::uint32_t word = 0;
+  for (int k = 0; k < N; ++k) {
+    double sum = 0;
+    for (int i = 2; i < NS - 2; ++i) sum += prof[(best_o + NS * k + i) % NA];
+    const bool bit = sum / (NS - 4) > mid;
+    for (int p = 0; p < 3; ++p)
+      for (int i = 2; i < NS - 2; ++i) {
+        const double v = ring_[p * NA + (best_o + NS * k + i) % NA];
+        if (bit ? v < mid + margin : v > mid - margin) {
+          ++s.rings_unread;
+          return;
+        }
+      }
+    if (bit) word |= 1u << k;
+  }
+  const std::uint32_t code = CodeFromWord(word, N);
+  if (!IsValidCode(code, N)) {
+    ++s.rings_unread;
+    return;
+  }
+  t.id = code;
+}
+
+// Gray-weighted centroid: weights I − b over the pixels inside 1.5× the half-maximum ellipse
+// (the middle of the dark annulus of a coded target) or, for a plain dot, a window that also
+// takes in the blur tail; b is the mean of the annulus just outside the window. Twice, the
+// window re-centred on the previous estimate.
+template <typename T>
+void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
+  Target& t = cand->t;
+  const double ellipse_x = t.x, ellipse_y = t.y;
+  const double rho_w = t.coded ? 1.5 : 1.0 + std::max(0.5, 2.5 / t.b);
+  const double rho_b = t.coded ? 1.8 : rho_w + std::max(0.3, 1.5 / t.b);
+  Target w = t;
+  for (int iter = 0; iter < 2; ++iter) {
+    const Affine aff(w);
+    const double ext = rho_b * w.a + 1;
+    const int x0 = std::max(0, static_cast<int>(std::floor(w.x - ext)));
+    const int x1 = std::min(im.width - 1, static_cast<int>(std::ceil(w.x + ext)));
+    const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
+    const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
+    double bsum = 0, bn = 0;
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        const double rho = aff.Rho(x, y);
+        if (rho > rho_w && rho <= rho_b) bsum += im(x, y), bn += 1;
+      }
+    const double bg = bn > 0 ? bsum / bn : t.background;
+    double sw = 0, swx = 0, swy = 0;
+    for (int y = y0; y <= y1; ++y)
+      for (int x = x0; x <= x1; ++x) {
+        if (aff.Rho(x, y) > rho_w) continue;
+        const double v = im(x, y) - bg;
+        if (v <= 0) continue;
+        sw += v, swx += v * x, swy += v * y;
+      }
+    if (!(sw > 0)) break;
+    w.x = swx / sw;
+    w.y = swy / sw;
+    t.background = bg;
+  }
+  if (options_.centre_method == "centroid") {
+    t.x = w.x;
+    t.y = w.y;
+  } else {
+    t.x = ellipse_x;
+    t.y = ellipse_y;
+  }
+}
+
+}  // namespace photopose

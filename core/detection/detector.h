@@ -1,0 +1,144 @@
+#pragma once
+// Detection of retro-reflective targets (bright elliptical dots, optionally ring-coded per
+// SPEC.md §3) in 8- or 16-bit mono frames, with sub-pixel centres.
+//
+// Pipeline per frame (docs/detection.md):
+//   1. background grid: per cell a low percentile of a sparse sample, smoothed; noise σ
+//   2. threshold T(x, y) = background + max(k·σ, min_contrast), bilinear over the grid
+//   3. one pass of run-length encoding + union-find (8-connected components)
+//   4. per component: half-max contour from sub-pixel edge points, ellipse, shape tests
+//   5. ring-code reading in the affine-normalised frame of the dot's ellipse
+//   6. gray-weighted centroid with local background removal
+// A Detector keeps every buffer between frames: no heap allocation per frame once it has
+// seen a frame of the same size and a similar number of blobs.
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace photopose {
+
+struct DetectionOptions {
+  int bits = 14;                   // N of the ring code, even, 8..20 (SPEC.md §3)
+  bool decode = true;              // read ring codes at all
+  int cell_px = 64;                // background grid cell size
+  double threshold_sigma = 8.0;    // segmentation threshold above background, in noise σ
+  double min_contrast = 0.0;       // absolute floor of the threshold above background, DN
+  double min_radius_px = 1.5;      // smallest dot (equivalent radius at half maximum)
+  double max_radius_px = 150.0;    // largest dot
+  double max_axis_ratio = 4.0;     // a / b; steeper views are rejected
+  double max_edge_rms = 0.035;     // RMS of the edge points' distance to the ellipse, in units of
+                                   // sqrt(a b), above which a blob is not an ellipse
+  double edge_rms_floor_px = 0.12; // ... but never stricter than this many px
+  double min_decode_radius_px = 2.5;  // smaller dots are not decoded (reported plain)
+  double min_ring_contrast = 0.35;    // ring brightness / dot brightness to count as a ring
+  bool correct_perspective = false;   // not needed at 0.015 px (docs/detection.md)
+  std::string centre_method = "centroid";  // "centroid" (gray-weighted) or "ellipse" (edge fit)
+
+  void Check() const;
+};
+
+struct Target {
+  std::int64_t id = -1;     // code value, or -1 for a plain dot / an unread ring
+  double x = 0, y = 0;      // centre, px (centre of the top-left pixel is (0, 0))
+  double a = 0, b = 0;      // semi-axes of the half-maximum ellipse, px, a >= b
+  double angle_rad = 0;     // direction of a from +x towards +y (image axes), (-π/2, π/2]
+  double area = 0;          // px above half maximum
+  double peak = 0;          // highest pixel value, DN
+  double background = 0;    // local background, DN
+  double quality = 0;       // 0..1: 1 is a perfect, well-exposed ellipse (docs/detection.md)
+  bool coded = false;       // a code ring was seen (read or not)
+};
+
+struct DetectionSummary {
+  int components = 0;        // connected components above threshold
+  int rejected_size = 0;
+  int rejected_edge = 0;     // touching the frame border
+  int rejected_shape = 0;    // not elliptic (glints, merged blobs, arcs, cable ties)
+  int ring_segments = 0;     // components suppressed as parts of a code ring
+  int rings_unread = 0;      // rings seen but not read (cut, occluded, ambiguous, invalid)
+  int targets = 0;
+  int coded = 0;             // targets with an ID
+  double noise_sigma = 0;    // DN
+  double background_median = 0;  // DN
+};
+
+struct DetectionResult {
+  std::vector<Target> targets;
+  DetectionSummary summary;
+};
+
+// A row-major image; stride in pixels.
+template <typename T>
+struct ImageView {
+  const T* data = nullptr;
+  int width = 0;
+  int height = 0;
+  std::ptrdiff_t stride = 0;
+  T operator()(int x, int y) const { return data[y * stride + x]; }
+};
+
+class Detector {
+ public:
+  explicit Detector(const DetectionOptions& options = {});
+  const DetectionOptions& options() const { return options_; }
+
+  // The returned reference stays valid until the next call.
+  const DetectionResult& Detect(const ImageView<std::uint8_t>& image);
+  const DetectionResult& Detect(const ImageView<std::uint16_t>& image);
+
+ private:
+  struct Run {
+    int y, x0, x1;  // inclusive
+  };
+  struct Component {
+    int x0, x1, y0, y1;
+    std::int64_t area;
+    int run_begin, run_count;
+    bool edge;
+  };
+  struct Candidate {
+    Target t;
+    double half_level;
+    bool suppressed;
+  };
+
+  template <typename T> const DetectionResult& Process(const ImageView<T>& image);
+  template <typename T> void Background(const ImageView<T>& image);
+  template <typename T> void Segment(const ImageView<T>& image);
+  template <typename T> bool Measure(const ImageView<T>& image, const Component& c, Candidate* out);
+  template <typename T> void Decode(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
+  double BackgroundAt(double x, double y) const;
+  int Find(int i);
+
+  DetectionOptions options_;
+  DetectionResult result_;
+  // background grid
+  int grid_w_ = 0, grid_h_ = 0;
+  std::vector<float> grid_bg_, grid_tmp_, samples_, noise_;
+  // segmentation
+  std::vector<float> thr_row_f_;
+  std::vector<std::uint16_t> thr_row_;
+  std::vector<std::uint8_t> mask_row_;
+  std::vector<Run> runs_;
+  std::vector<int> parent_, label_, order_;
+  std::vector<Component> comps_;
+  std::vector<Candidate> cands_;
+  // per blob
+  std::vector<std::uint8_t> blob_mask_;
+  std::vector<double> edge_x_, edge_y_;
+  std::vector<float> ring_;
+};
+
+// One-shot convenience (allocates a Detector).
+DetectionResult DetectTargets(const ImageView<std::uint8_t>& image, const DetectionOptions& options = {});
+DetectionResult DetectTargets(const ImageView<std::uint16_t>& image, const DetectionOptions& options = {});
+
+// Ring codes (SPEC.md §3). word: bit k is sector k, counter-clockwise on the target's face.
+std::uint32_t CodeFromWord(std::uint32_t word, int bits);  // minimum over the cyclic rotations
+bool IsValidCode(std::uint32_t code, int bits);            // even popcount, an opposite pair, canonical
+std::vector<std::uint32_t> ValidCodes(int bits);           // ascending
+
+}  // namespace photopose

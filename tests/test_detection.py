@@ -1,0 +1,149 @@
+"""photopose.detect on the shared samples (independent renderer), on edge cases and bad arrays,
+and the `photopose detect` command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import photopose
+from photopose.imageio import read_image, write_image
+from conftest import run_cli
+from detection_truth import match
+
+
+def _sample_truth(samples):
+    return json.loads((samples / "truth.json").read_text())
+
+
+def test_valid_code_counts():
+    # SPEC.md §3 (the same enumeration the decoder checks against).
+    assert {n: len(photopose.valid_codes(n)) for n in (8, 10, 12, 14, 16)} == {8: 13, 10: 42, 12: 147, 14: 516, 16: 1861}
+
+
+def test_samples_centres_and_ids(samples):
+    truth = _sample_truth(samples)
+    errors = []
+    for frame in truth["images"]:
+        image = read_image(samples / frame["image"])
+        det = photopose.detect(image, bits=truth["bits"])
+        m = match(det, frame["targets"], image.shape)
+        assert m.wrong_ids == [], f"{frame['image']}: wrong IDs {m.wrong_ids}"
+        # Every coded target whose pattern is in the frame (the truth lists only those), except
+        # where a neighbour's ring reaches into this one's code ring (see docs/detection.md).
+        assert len(m.unread_coded) <= 2, f"{frame['image']}: coded targets without ID {m.unread_coded}"
+        assert len(m.missed) <= 1, f"{frame['image']}: targets not found {m.missed}"
+        assert m.false_positives_inside == [], f"{frame['image']}: detections that are no target {m.false_positives_inside}"
+        errors.append(m.errors)
+    e = np.vstack(errors)
+    rms = float(np.sqrt((e**2).sum(axis=1).mean()))
+    assert rms < 0.015, f"centre RMS {rms:.4f} px against truth"
+
+
+def test_detector_reuse_gives_same_result(samples):
+    image = read_image(samples / "sample0.png")
+    det = photopose.Detector(bits=14)
+    a, b = det.detect(image), det.detect(image)
+    np.testing.assert_array_equal(a.xy, b.xy)
+    np.testing.assert_array_equal(a.ids, b.ids)
+    c = photopose.detect(image)
+    np.testing.assert_array_equal(a.xy, c.xy)
+
+
+def test_result_arrays():
+    img = np.full((120, 160), 10, np.uint8)
+    yy, xx = np.mgrid[:120, :160]
+    img[np.hypot(xx - 80.3, yy - 60.6) <= 6] = 200
+    d = photopose.detect(img)
+    assert len(d) == 1
+    assert d.ids.dtype == np.int64 and d.ids[0] == -1
+    assert d.xy.shape == (1, 2) and d.axes.shape == (1, 2)
+    for name in ("angle_deg", "area", "peak", "quality"):
+        assert getattr(d, name).shape == (1,)
+    np.testing.assert_allclose(d.xy[0], [80.3, 60.6], atol=0.1)
+    assert d.peak[0] == 200
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16])
+def test_featureless_frames_give_nothing(dtype):
+    top = np.iinfo(dtype).max
+    rng = np.random.default_rng(3)
+    for img in (
+        np.zeros((300, 400), dtype),
+        np.full((300, 400), top, dtype),
+        rng.integers(0, top, (300, 400), endpoint=True).astype(dtype),
+        np.clip(rng.normal(top / 8, top / 50, (300, 400)), 0, top).astype(dtype),
+    ):
+        assert len(photopose.detect(img)) == 0
+
+
+def test_bad_arrays():
+    with pytest.raises(ValueError, match="empty"):
+        photopose.detect(np.zeros((0, 10), np.uint8))
+    with pytest.raises(ValueError, match="2-D"):
+        photopose.detect(np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(ValueError, match="2-D"):
+        photopose.detect(np.zeros(10, np.uint8))
+    with pytest.raises(ValueError, match="C-contiguous"):
+        photopose.detect(np.zeros((20, 20), np.uint8)[:, ::2])
+    with pytest.raises(TypeError, match="uint8 or uint16"):
+        photopose.detect(np.zeros((20, 20), np.float32))
+    with pytest.raises(TypeError, match="uint8 or uint16"):
+        photopose.detect(np.zeros((20, 20), np.int16))
+    with pytest.raises(TypeError):
+        photopose.detect([[1, 2], [3, 4]])
+    with pytest.raises(TypeError, match="unexpected option 'treshold_sigma'"):
+        photopose.detect(np.zeros((20, 20), np.uint8), treshold_sigma=3)
+    with pytest.raises(ValueError, match="bits"):
+        photopose.detect(np.zeros((20, 20), np.uint8), bits=13)
+    with pytest.raises(ValueError, match="centre_method"):
+        photopose.Detector(centre_method="median")
+
+
+def test_gil_released_and_threads_agree(samples):
+    import threading
+
+    image = read_image(samples / "sample1.png")
+    ref = photopose.detect(image)
+    out = []
+    threads = [threading.Thread(target=lambda: out.append(photopose.detect(image))) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for d in out:
+        np.testing.assert_array_equal(d.xy, ref.xy)
+
+
+def test_cli_json_and_overlay(samples, tmp_path):
+    out = tmp_path / "overlay.png"
+    r = run_cli("detect", samples / "sample0.png", "--json", "--overlay", out)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert len(data["targets"]) > 100
+    t = data["targets"][0]
+    assert set(t) >= {"id", "x", "y", "a", "b", "angle_deg", "area", "peak"}
+    ids = [t["id"] for t in data["targets"] if t["id"] is not None]
+    assert len(ids) > 40 and all(isinstance(i, int) for i in ids)
+    import cv2  # the overlay is BGR, which read_image refuses
+
+    ov = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
+    assert ov.shape == (2048, 2448, 3)
+    r = run_cli("detect", samples / "sample0.png")
+    assert r.returncode == 0 and "coded" in r.stdout
+
+
+def test_cli_bad_input(tmp_path):
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    r = run_cli("detect", bad)
+    assert r.returncode == 2 and str(bad) in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("detect", tmp_path / "missing.png")
+    assert r.returncode == 2 and "file not found" in r.stderr
+    write_image(tmp_path / "ok.png", np.zeros((50, 50), np.uint8))
+    r = run_cli("detect", tmp_path / "ok.png", "--bits", "13")
+    assert r.returncode == 2
+    r = run_cli("detect", tmp_path / "ok.png", "--json")
+    assert r.returncode == 0 and json.loads(r.stdout)["targets"] == []
