@@ -22,6 +22,13 @@ from photopose._core import (  # noqa: F401
 # camera models and resection (issue 4)
 
 # survey, hand-eye, end pose, correction (issue 5)
+from photopose._core import (  # noqa: F401
+    BundleOptions,
+    BundleResult,
+    BundleSummary,
+    bundle_adjust,
+    bundle_project,
+)
 
 # drivers (issue 6)
 

@@ -54,4 +54,76 @@ def control_frame_fit(nominal: npt.ArrayLike, measured: npt.ArrayLike, weights: 
 
 # --- bundle adjustment (issue 5) ---
 
+class BundleOptions:
+    sigma_px: float
+    loss: str  # "huber" | "cauchy" | "none"
+    loss_scale_px: float
+    self_calibrate: bool
+    calibrate_focal: bool
+    calibrate_principal_point: bool
+    calibrate_radial: bool
+    calibrate_decentring: bool
+    equal_focal: bool
+    reject_k: float
+    reject_min_px: float
+    max_reject_rounds: int
+    min_rays_per_point: int
+    solver: str  # "sparse_schur" | "iterative_schur" | "dense_schur"
+    max_iterations: int
+    function_tolerance: float
+    parameter_tolerance: float
+    num_threads: int
+    compute_covariance: bool
+    max_covariance_unknowns: int
+    max_correlation: float
+    def __init__(self, **options: object) -> None: ...
+    def check(self) -> None: ...
+
+class BundleSummary:
+    converged: bool
+    message: str
+    n_images: int
+    n_points: int
+    n_observations: int
+    n_rejected: int
+    n_rounds: int
+    n_iterations: int
+    rms_px: float
+    sigma0_px: float
+    initial_rms_px: float
+    time_s: float
+    free_network: bool
+    max_correlation_with_pose: Array
+    warnings: list[str]
+
+class BundleResult:
+    world_from_camera: list[Pose]
+    points: Array
+    point_sigma: Array
+    point_covariance: Array
+    intrinsics: Array
+    intrinsic_sigma: Array
+    intrinsic_correlation: Array
+    residuals: Array
+    inlier: list[bool]
+    image_rms: Array
+    point_rays: npt.NDArray[np.int32]
+    point_valid: list[bool]
+    control_residuals: Array
+    summary: BundleSummary
+
+def bundle_adjust(
+    world_from_camera: list[Pose],
+    points: npt.ArrayLike,
+    intrinsics: npt.ArrayLike,
+    obs_image: npt.ArrayLike,
+    obs_point: npt.ArrayLike,
+    obs_xy: npt.ArrayLike,
+    control_point: Optional[npt.ArrayLike] = None,
+    control_xyz: Optional[npt.ArrayLike] = None,
+    control_sigma: Optional[npt.ArrayLike] = None,
+    **options: object,
+) -> BundleResult: ...
+def bundle_project(intrinsics: npt.ArrayLike, world_from_camera: Pose, points: npt.ArrayLike) -> Array: ...
+
 # --- drivers (issue 6) ---
