@@ -76,7 +76,7 @@ PHOTOPOSE_BINDING(bundle, 40) {
       .def_readwrite("num_threads", &BundleOptions::num_threads)
       .def_readwrite("compute_covariance", &BundleOptions::compute_covariance)
       .def_readwrite("max_covariance_unknowns", &BundleOptions::max_covariance_unknowns)
-      .def_readwrite("max_correlation", &BundleOptions::max_correlation)
+      .def_readwrite("max_intrinsic_effect", &BundleOptions::max_intrinsic_effect)
       .def("check", &BundleOptions::Check);
 
   py::class_<BundleSummary>(m, "BundleSummary")
@@ -94,6 +94,7 @@ PHOTOPOSE_BINDING(bundle, 40) {
       .def_readonly("time_s", &BundleSummary::time_s)
       .def_readonly("free_network", &BundleSummary::free_network)
       .def_readonly("max_correlation_with_pose", &BundleSummary::max_correlation_with_pose)
+      .def_readonly("intrinsic_effect", &BundleSummary::intrinsic_effect)
       .def_readonly("warnings", &BundleSummary::warnings);
 
   py::class_<BundleResult>(m, "BundleResult")

@@ -4,6 +4,7 @@
 #include <ceres/rotation.h>
 
 #include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
 #include <algorithm>
 #include <array>
 #include <chrono>
@@ -28,7 +29,7 @@ void BundleOptions::Check() const {
   PHOTOPOSE_CHECK(function_tolerance > 0 && parameter_tolerance > 0, "bundle: tolerances must be > 0");
   PHOTOPOSE_CHECK(num_threads >= 1, "bundle: num_threads must be >= 1");
   PHOTOPOSE_CHECK(max_covariance_unknowns > 0, "bundle: max_covariance_unknowns must be > 0");
-  PHOTOPOSE_CHECK(max_correlation > 0 && max_correlation <= 1, "bundle: max_correlation must be in (0, 1]");
+  PHOTOPOSE_CHECK(max_intrinsic_effect > 0, "bundle: max_intrinsic_effect must be > 0");
 }
 
 namespace {
@@ -428,7 +429,6 @@ BundleResult BundleAdjust(const std::vector<Pose>& world_from_camera_start, cons
         result.point_covariance.row(j) = Eigen::Map<const Eigen::Matrix<double, 1, 9>>(qj.data());
         result.point_sigma_mm.row(j) = qj.diagonal().cwiseMax(0).cwiseSqrt().transpose();
       }
-      static const char* kNames[kNumIntrinsics] = {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"};
       for (int f = 0; f < nf; ++f) {
         const int a = 6 * m + f;
         result.intrinsic_sigma[free_intr[f]] = std::sqrt(std::max(Q(a, a), 0.0));
@@ -437,20 +437,57 @@ BundleResult BundleAdjust(const std::vector<Pose>& world_from_camera_start, cons
           result.intrinsic_correlation(free_intr[f], free_intr[g]) = Q(a, b) / std::sqrt(Q(a, a) * Q(b, b));
         }
         double worst = 0;
-        int worst_image = 0;
-        for (int c = 0; c < 6 * m; ++c) {
-          if (Q(c, c) <= 0) continue;
-          const double rho = std::abs(Q(a, c)) / std::sqrt(Q(a, a) * Q(c, c));
-          if (rho > worst) {
-            worst = rho;
-            worst_image = c / 6;
-          }
-        }
+        for (int c = 0; c < 6 * m; ++c)
+          if (Q(c, c) > 0) worst = std::max(worst, std::abs(Q(a, c)) / std::sqrt(Q(a, a) * Q(c, c)));
         s.max_correlation_with_pose[free_intr[f]] = worst;
-        if (worst > options.max_correlation)
+      }
+      // Each group's effect: the largest 1-σ image shift, over the observed positions, that
+      // the group's covariance causes (σ² = λmax(J Q Jᵀ), J = ∂uv/∂group, normalised
+      // coordinates taken without distortion). Radial terms are judged together, since
+      // k1 k2 k3 compensate each other and matter only as a profile.
+      const std::vector<std::vector<int>> groups = {{kFx, kFy}, {kCx, kCy}, {kK1, kK2, kK3}, {kP1, kP2}};
+      static const char* kGroupNames[] = {"the principal distance", "the principal point", "the radial distortion",
+                                          "the decentring distortion"};
+      for (size_t g = 0; g < groups.size(); ++g) {
+        std::vector<int> cols;  // positions in free_intr
+        for (int k : groups[g])
+          for (int f = 0; f < nf; ++f)
+            if (free_intr[f] == k) cols.push_back(f);
+        if (cols.empty()) continue;
+        const int ng = static_cast<int>(cols.size());
+        Eigen::MatrixXd Qg(ng, ng);
+        for (int a = 0; a < ng; ++a)
+          for (int b = 0; b < ng; ++b) Qg(a, b) = Q(6 * m + cols[a], 6 * m + cols[b]);
+        double effect = 0;
+        for (int k = 0; k < n_obs; ++k) {
+          if (!result.inlier[k]) continue;
+          const Eigen::Vector2d& xy = observations[k].xy_px;
+          const double p[3] = {(xy[0] - intr[kCx]) / intr[kFx], (xy[1] - intr[kCy]) / result.intrinsics[kFy], 1.0};
+          Eigen::MatrixXd J(2, ng);
+          for (int a = 0; a < ng; ++a) {
+            Intrinsics hi = intr, lo = intr;
+            const int idx = free_intr[cols[a]];
+            const double h = 1e-6 * std::max(1.0, std::abs(intr[idx]));
+            hi[idx] += h;
+            lo[idx] -= h;
+            double u1[2], u0[2];
+            ProjectOpenCv(hi.data(), fy_over_fx, options.equal_focal, p, u1);
+            ProjectOpenCv(lo.data(), fy_over_fx, options.equal_focal, p, u0);
+            J(0, a) = (u1[0] - u0[0]) / (2 * h);
+            J(1, a) = (u1[1] - u0[1]) / (2 * h);
+          }
+          const Eigen::Matrix2d S = J * Qg * J.transpose();
+          effect = std::max(effect, std::sqrt(std::max(0.0, S.eigenvalues().real().maxCoeff())));
+        }
+        effect /= std::max(sigma0, 1e-12);
+        double worst = 0;
+        for (int c : cols) worst = std::max(worst, s.max_correlation_with_pose[free_intr[c]]);
+        for (int c : cols) s.intrinsic_effect[free_intr[c]] = effect;
+        if (effect > options.max_intrinsic_effect)
           s.warnings.push_back(internal::Concat(
-              "self-calibration: ", kNames[free_intr[f]], " correlates ", worst, " with the pose of image ", worst_image,
-              "; the block lacks the geometry to separate them (more convergent or rolled views needed)"));
+              "self-calibration: ", kGroupNames[g], " is poorly determined (its sigma shifts image points by up to ",
+              effect, " sigma0; largest correlation with a pose ", worst,
+              "): the block lacks the geometry for it (more convergent or rolled views needed)"));
       }
     }
   }

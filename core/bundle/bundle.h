@@ -80,8 +80,10 @@ struct BundleOptions {
   bool compute_covariance = true;
   // Covariances are dense (u² for u unknowns); larger blocks get no σ (and a warning).
   int max_covariance_unknowns = 4000;
-  // Warn that the block lacks geometry for self-calibration above this |correlation|.
-  double max_correlation = 0.95;
+  // Self-calibration needs geometry (convergent, rolled views). Poor geometry shows as an
+  // intrinsic whose σ moves the image by much more than the noise: warn when σ_k's largest
+  // effect on an observed image position exceeds this many σ0.
+  double max_intrinsic_effect = 10.0;
 
   void Check() const;
 };
@@ -96,8 +98,10 @@ struct BundleSummary {
   double initial_rms_px = 0.0;
   double time_s = 0.0;
   bool free_network = false;  // no control: σ refer to the inner-constraint datum of the points
-  // Largest |correlation| of each intrinsic with any pose parameter (0 when not estimated).
+  // Largest |correlation| of each intrinsic with any pose parameter, and the largest shift
+  // of an observed image position that its σ causes, in units of σ0 (0 when not estimated).
   Intrinsics max_correlation_with_pose = Intrinsics::Zero();
+  Intrinsics intrinsic_effect = Intrinsics::Zero();
   std::vector<std::string> warnings;
 };
 

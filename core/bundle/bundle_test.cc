@@ -226,11 +226,14 @@ TEST(BundleTest, WarnsWhenTheBlockCannotSelfCalibrate) {
   bool warned = false;
   for (const auto& w : r.summary.warnings) warned |= w.find("lacks the geometry") != std::string::npos;
   EXPECT_TRUE(warned);
+  EXPECT_GT(r.summary.intrinsic_effect[kFx], 10);
   EXPECT_GT(r.summary.max_correlation_with_pose[kFx], 0.95);
 
   const Block good = MakeBlock(16, 0.03, 5);
   const BundleResult rg = BundleAdjust(good.poses, good.points, NominalCamera(), good.obs, {}, opt);
   EXPECT_LT(rg.summary.max_correlation_with_pose[kFx], 0.95);
+  for (int k = 0; k < kNumIntrinsics; ++k) EXPECT_LT(rg.summary.intrinsic_effect[k], 10) << k;
+  EXPECT_TRUE(rg.summary.warnings.empty()) << rg.summary.warnings.front();
 }
 
 TEST(BundleTest, RejectsBadInput) {

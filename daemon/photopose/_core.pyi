@@ -75,7 +75,7 @@ class BundleOptions:
     num_threads: int
     compute_covariance: bool
     max_covariance_unknowns: int
-    max_correlation: float
+    max_intrinsic_effect: float
     def __init__(self, **options: object) -> None: ...
     def check(self) -> None: ...
 
@@ -94,6 +94,7 @@ class BundleSummary:
     time_s: float
     free_network: bool
     max_correlation_with_pose: Array
+    intrinsic_effect: Array
     warnings: list[str]
 
 class BundleResult:

@@ -1,0 +1,165 @@
+"""The survey workflow and CLI. The block here is synthetic (projected targets + noise, see
+survey_synth.py); the CLI tests feed it through a stand-in for photopose.detect that returns
+each image's synthetic detections, so they exercise the command (files, JSON, exit codes),
+not the detector."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import numpy as np
+import pytest
+
+import photopose
+from photopose.cli import main
+from photopose.errors import InputError
+from photopose.imageio import write_image
+from photopose.io import PointSet, read_field, read_json, write_points
+from photopose.survey import ImageTargets, SurveyOptions, survey
+from survey_synth import NOMINAL_CAMERA, TRUE_CAMERA, field_errors, make_block
+
+
+@pytest.fixture(scope="module")
+def block():
+    return make_block(n_images=8, n_coded=45, n_plain=40, seed=3, n_control=10)
+
+
+def test_self_calibrating_survey_recovers_the_field_in_W(block):
+    res = survey(block.images, NOMINAL_CAMERA, block.control, options=SurveyOptions(self_calibrate=True, sigma_px=0.02))
+    assert res.frame == "W" and not res.rejected_images
+    assert res.n_coded == 45 and res.n_plain >= 35
+    err = field_errors(block, res.field.ids, res.field.xyz)
+    rms = np.sqrt(np.mean(np.sum(err**2, axis=1)))
+    assert rms < 0.03
+    # The σ are honest: errors and σ agree within a factor 2.
+    sig = np.sqrt(np.mean(np.sum(res.field.sigma**2, axis=1)))
+    assert 0.5 < rms / sig < 2.0
+    for k in ("fx", "cx", "cy"):
+        assert abs(res.camera[k] - TRUE_CAMERA[k]) < 1.0
+    assert res.datum["rms_mm"] < 0.05 and len(res.datum["residuals"]) == 10
+    assert max(res.image_rms_px.values()) < 0.05
+    # Camera poses in W.
+    for name, pose in res.W_from_P.items():
+        i = int(name[3:5])
+        assert np.linalg.norm(pose.t - block.W_from_P[i].t) < 0.5
+
+
+def test_weighted_control_agrees_with_the_datum_transform(block):
+    opts = SurveyOptions(self_calibrate=True, sigma_px=0.02, weighted_control=True)
+    res = survey(block.images, NOMINAL_CAMERA, block.control, options=opts)
+    assert res.datum["method"] == "weighted_control"
+    err = field_errors(block, res.field.ids, res.field.xyz)
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 0.03
+
+
+def test_gross_errors_are_reported_as_outliers(block):
+    images = [ImageTargets(im.name, im.ids.copy(), im.xy.copy()) for im in block.images]
+    k = int(np.flatnonzero(images[2].ids >= 0)[3])
+    images[2].xy[k] += [3.0, -2.0]
+    res = survey(images, TRUE_CAMERA, block.control, options=SurveyOptions(sigma_px=0.02))
+    assert {"image": images[2].name, "id": int(images[2].ids[k])} in [{"image": o["image"], "id": o["id"]} for o in res.outliers]
+
+
+def test_image_with_too_few_coded_targets_is_rejected(block):
+    few = ImageTargets("few.png", block.images[0].ids.copy(), block.images[0].xy.copy())
+    coded = np.flatnonzero(few.ids >= 0)
+    few.ids[coded[5:]] = -1
+    res = survey(block.images + [few], TRUE_CAMERA, block.control, options=SurveyOptions(sigma_px=0.02))
+    assert [r["image"] for r in res.rejected_images] == ["few.png"]
+    assert "5 coded targets" in res.rejected_images[0]["reason"]
+
+
+def test_image_of_another_field_is_bad_input(block):
+    other = ImageTargets("other.png", np.where(block.images[1].ids >= 0, block.images[1].ids + 16384, -1), block.images[1].xy)
+    with pytest.raises(InputError, match="other.png.*another field"):
+        survey(block.images + [other], TRUE_CAMERA, block.control)
+
+
+def test_control_names_must_match(block):
+    bad = PointSet(["CP1", "CP2", "CP3"], block.control.xyz[:3])
+    with pytest.raises(InputError, match="ctrl.csv.*not a code id"):
+        survey(block.images, TRUE_CAMERA, bad, control_path="ctrl.csv")
+    few = PointSet(block.control.names[:2] + ["9999999"], block.control.xyz[:3])
+    with pytest.raises(InputError, match="ctrl.csv.*only 2 .* at least 3 common points"):
+        survey(block.images, TRUE_CAMERA, few, control_path="ctrl.csv")
+
+
+def test_options_are_checked():
+    with pytest.raises(ValueError, match="unknown option"):
+        SurveyOptions(bundle={"bogus": 1}).check()
+    with pytest.raises(ValueError, match="min_rays_plain"):
+        SurveyOptions(min_rays_plain=1).check()
+
+
+# --- the command line, through a stand-in detector ------------------------------------
+
+@pytest.fixture
+def cli_block(block, tmp_path, monkeypatch):
+    """Writes one small PNG per synthetic image (its index in the first pixel) and makes
+    photopose.detect return that image's synthetic detections."""
+    paths = []
+    for i, _ in enumerate(block.images):
+        img = np.zeros((8, 8), np.uint8)
+        img[0, 0] = i
+        paths.append(str(tmp_path / f"img{i:02d}.png"))
+        write_image(paths[-1], img)
+
+    class Detections:
+        def __init__(self, im):
+            self.ids, self.xy = im.ids, im.xy
+
+    monkeypatch.setattr(photopose, "detect", lambda image, bits=14: Detections(block.images[int(image[0, 0])]), raising=False)
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(NOMINAL_CAMERA))
+    ctrl = tmp_path / "ctrl.csv"
+    write_points(ctrl, block.control)
+    return paths, str(cam), str(ctrl), tmp_path
+
+
+def run(capsys, *argv):
+    code = main([str(a) for a in argv])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_survey_end_to_end(cli_block, block, capsys):
+    paths, cam, ctrl, tmp = cli_block
+    code, out, err = run(capsys, "survey", *paths, "--camera", cam, "--self-calibrate", "--control", ctrl,
+                         "--sigma-px", "0.02", "--out", tmp / "field.csv", "--camera-out", tmp / "cam2.json", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    for key in ("rms_px", "n_images", "n_points", "rejected_images", "datum_rms_mm", "images", "point_sigma_mm", "datum", "outliers"):
+        assert key in data
+    assert data["n_images"] == 8 and data["rejected_images"] == [] and data["rms_px"] < 0.05
+    field = read_field(tmp / "field.csv")
+    assert field.sigma is not None and len(field) == data["n_points"]
+    err = field_errors(block, field.ids, field.xyz)
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 0.03
+    cam2 = read_json(tmp / "cam2.json")
+    assert cam2["model"] == "opencv" and abs(cam2["fx"] - TRUE_CAMERA["fx"]) < 1.0
+    code, out, _ = run(capsys, "survey", *paths, "--camera", cam, "--out", tmp / "field2.csv")
+    assert code == 0 and "frame C" in out and "arbitrary scale" in out
+
+
+def test_cli_unreadable_image_exits_2_naming_it(cli_block, capsys):
+    paths, cam, ctrl, tmp = cli_block
+    broken = tmp / "broken.png"
+    broken.write_bytes(b"not a png")
+    out_file = tmp / "field.csv"
+    out_file.write_text("id,x,y,z\n1,0,0,0\n")
+    code, _, err = run(capsys, "survey", *paths, broken, "--camera", cam, "--control", ctrl, "--out", out_file)
+    assert code == 2 and "broken.png" in err
+    assert out_file.read_text() == "id,x,y,z\n1,0,0,0\n"  # untouched
+    assert not [f for f in os.listdir(tmp) if f.endswith(".tmp")]
+
+
+def test_cli_bad_control_exits_2(cli_block, capsys):
+    paths, cam, ctrl, tmp = cli_block
+    bad = tmp / "names.csv"
+    bad.write_text("name,x,y,z\nCP1,0,0,0\nCP2,1,0,0\nCP3,0,1,0\n")
+    code, _, err = run(capsys, "survey", *paths, "--camera", cam, "--control", bad, "--out", tmp / "f.csv")
+    assert code == 2 and "names.csv" in err and "not a code id" in err
+    assert not (tmp / "f.csv").exists()
+    code, _, err = run(capsys, "survey", *paths, "--camera", cam, "--camera-out", tmp / "c.json", "--out", tmp / "f.csv")
+    assert code == 2 and "--self-calibrate" in err
