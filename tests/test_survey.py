@@ -163,3 +163,26 @@ def test_cli_bad_control_exits_2(cli_block, capsys):
     assert not (tmp / "f.csv").exists()
     code, _, err = run(capsys, "survey", *paths, "--camera", cam, "--camera-out", tmp / "c.json", "--out", tmp / "f.csv")
     assert code == 2 and "--self-calibrate" in err
+
+
+def test_survey_of_the_shared_samples(samples):
+    """The two independent frames, detected for real: a two-image block with the true camera,
+    tied to the coded targets of field.csv (exact coordinates as control)."""
+    from photopose.imageio import read_image
+    from photopose.io import read_field
+
+    camera = read_json(samples / "camera.json")
+    fld = read_field(samples / "field.csv")
+    images = []
+    for k in (0, 1):
+        d = photopose.detect(read_image(samples / f"sample{k}.png"))
+        images.append(ImageTargets(f"sample{k}.png", np.asarray(d.ids), np.asarray(d.xy)))
+    res = survey(images, camera, PointSet([str(i) for i in fld.ids], fld.xyz), options=SurveyOptions(sigma_px=0.02))
+    truth = dict(zip(fld.ids.tolist(), fld.xyz))
+    err = np.array([x - truth[i] for i, x in zip(res.field.ids.tolist(), res.field.xyz) if i in truth])
+    assert len(err) >= 30 and res.bundle.summary.rms_px < 0.05
+    assert np.sqrt(np.mean(np.sum(err**2, axis=1))) < 0.1
+    poses = {im["image"]: im["pose_W_from_P"] for im in json.loads((samples / "truth.json").read_text())["images"]}
+    for name, pose in res.W_from_P.items():
+        ref = poses[name]
+        assert np.linalg.norm(pose.t - np.array(ref["t"])) < 0.5
