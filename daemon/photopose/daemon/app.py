@@ -1,0 +1,75 @@
+"""Builds the daemon from a validated config with the real drivers, and runs it until
+SIGTERM or SIGINT."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+
+from photopose.daemon.config import Config, ConfigError
+from photopose.daemon.diagnostics import Diagnostics
+from photopose.daemon.measure import Gate, Measurer
+from photopose.daemon.registers import ErrorCode, Header, RegisterMap, Status
+from photopose.daemon.service import Daemon, Settings
+
+log = logging.getLogger("photopose.daemon")
+
+
+def camera_settings(cam: dict) -> dict:
+    keys = {"files": ("path",), "mock": (), "aravis": ("address", "exposure_us", "gain_db", "pixel_format")}[cam["driver"]]
+    return {k: cam[k] for k in keys if cam.get(k) is not None}
+
+
+def build(config: Config, *, plc=None, source=None) -> Daemon:
+    """The daemon of a config; `plc` and `source` replace the configured drivers (the demo
+    shares its mock camera with the simulated robot)."""
+    from photopose.drivers.camera import open_source
+    from photopose.drivers.modbus import ModbusClient
+
+    p = config.plc
+    if plc is None:
+        plc = ModbusClient(p["host"], port=p["port"], unit=p["unit"], timeout_s=p["timeout_ms"] / 1e3)
+    if source is None:
+        source = open_source(config.camera["driver"], **camera_settings(config.camera))
+    diag = config.diagnostics
+    diagnostics = Diagnostics(diag["dir"], int(diag["max_mb"] * 1e6)) if diag["dir"] else None
+    st = config.status
+    status_addr = (st["host"], st["port"]) if st["enabled"] else None
+    return Daemon(Settings.from_config(config), plc, source, Measurer(config.calibration["loaded"], Gate.from_config(config)),
+                  diagnostics, status_addr)
+
+
+def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
+    """Tells the PLC (when its own settings are valid) that the configuration is bad:
+    status fault, error 5, no ready. Best effort, one attempt."""
+    if text_plc is None or any(key.startswith("plc.") for key, _, _ in error.errors):
+        return False
+    from photopose.drivers.modbus import ModbusClient, ModbusError
+
+    try:
+        regmap = RegisterMap(text_plc["command_base"], text_plc["result_base"], text_plc["word_order"])
+        client = ModbusClient(text_plc["host"], port=text_plc["port"], unit=text_plc["unit"], timeout_s=1.0)
+        client.connect()
+        try:
+            ack = client.read_holding(regmap.header_addr, 4)[1]
+            client.write_holding(regmap.header_addr, regmap.encode_header(Header(Status.FAULT, ack, ErrorCode.CONFIGURATION, 0)))
+        finally:
+            client.close()
+        return True
+    except (ModbusError, OSError, ValueError) as e:
+        log.warning("could not report the configuration fault to the PLC: %s", e)
+        return False
+
+
+async def serve(daemon: Daemon) -> None:
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        log.info("photopose daemon starting (%s mode)", daemon.s.mode, extra={"event": "start"})
+        await daemon.run(stop)
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(sig)

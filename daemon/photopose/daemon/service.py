@@ -1,0 +1,413 @@
+"""The daemon's asyncio loop: poll the PLC, measure on request (or continuously), publish.
+
+Threads: Modbus calls run on one thread (the client is not thread-safe), camera calls on
+another, measurements on a third (the core releases the GIL), diagnostics and status
+images on a fourth, so the loop keeps polling and beating the heartbeat meanwhile.
+
+The PLC's result block always mirrors `_header()` and the last published values: every
+header write first flushes values waiting to be written (`_sync`), so the PLC never sees a
+new acknowledged id beside old values.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from photopose import Pose
+from photopose.daemon.measure import Outcome
+from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, Command, ErrorCode, Header, RegisterMap, Status, Values
+from photopose.drivers.camera import CameraError
+from photopose.drivers.modbus import ModbusError
+
+log = logging.getLogger("photopose.daemon")
+
+_PLC_ERRORS = (ModbusError, OSError)
+HEARTBEAT_S = 0.1
+
+
+@dataclass
+class Settings:
+    regmap: RegisterMap
+    poll_s: float = 0.02
+    mode: str = "request"
+    grab_timeout_s: float = 1.0
+    measure_timeout_s: float = 2.0
+    prior_max_age_s: float = 10.0
+    prior_max_mm: float = 50.0
+    prior_max_deg: float = 5.0
+    reconnect_max_s: float = 5.0
+
+    @classmethod
+    def from_config(cls, config) -> "Settings":
+        p, d = config.plc, config.daemon
+        return cls(RegisterMap(p["command_base"], p["result_base"], p["word_order"]), p["poll_ms"] / 1e3, d["mode"],
+                   config.camera["timeout_ms"] / 1e3, d["measure_timeout_ms"] / 1e3, d["prior_max_age_s"],
+                   d["prior_max_mm"], d["prior_max_deg"], d["reconnect_max_s"])
+
+
+class Backoff:
+    def __init__(self, first_s: float, max_s: float):
+        self.first, self.max, self.next_s = first_s, max_s, first_s
+
+    def __call__(self) -> float:
+        delay, self.next_s = self.next_s, min(self.next_s * 2, self.max)
+        return delay
+
+    def reset(self) -> None:
+        self.next_s = self.first
+
+
+class Daemon:
+    """`plc` has connect/close/read_holding/write_holding (photopose.drivers.modbus.ModbusClient),
+    `source` is a photopose.drivers.camera.FrameSource (opened by the daemon), `measurer` has
+    measure(image, commanded, prior) -> Outcome; `diagnostics` (optional) has save(frame, outcome, info)."""
+
+    def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None):
+        self.s = settings
+        self.status_addr = status_addr
+        self.status_port: int | None = None
+        self.plc, self.source, self.measurer, self.diagnostics = plc, source, measurer, diagnostics
+        self._plc_exec = ThreadPoolExecutor(1, thread_name_prefix="photopose-plc")
+        self._cam_exec = ThreadPoolExecutor(1, thread_name_prefix="photopose-camera")
+        self._work_exec = ThreadPoolExecutor(1, thread_name_prefix="photopose-measure")
+        self.aux_exec = ThreadPoolExecutor(1, thread_name_prefix="photopose-aux")
+        self._lock: asyncio.Lock | None = None
+        # state mirrored in the PLC's result block
+        self.ack_id = 0
+        self.busy = False
+        self.result_valid = False
+        self.out_of_tolerance = False
+        self.latched_error = ErrorCode.NONE
+        self.camera_error = ErrorCode.CAMERA  # until the camera is open
+        self.heartbeat = 0
+        self._pending_values: list[int] | None = None
+        # link and bookkeeping
+        self.plc_up = False
+        self._ack_known = False
+        self._last_request_id: int | None = None
+        self.commanded: np.ndarray | None = None
+        self._last_good: tuple[Pose, Pose, float] | None = None  # W_from_P, W_from_M, monotonic s
+        self._camera_task: asyncio.Task | None = None
+        self._request_task: asyncio.Task | None = None
+        self.stats = collections.Counter()
+        self.latency_ms: collections.deque = collections.deque(maxlen=1000)
+        self.last: dict = {}
+        self.last_frame = None  # (image, detections) of the last measured frame, for the status page
+        self.started = time.time()
+
+    # -- the PLC's view ----------------------------------------------------------------
+    def device_error(self) -> ErrorCode:
+        return self.camera_error
+
+    def _header(self) -> Header:
+        err = self.device_error() or self.latched_error
+        status = Status(0)
+        if self.busy:
+            status |= Status.BUSY
+        elif not self.device_error():
+            status |= Status.READY
+        if self.result_valid:
+            status |= Status.RESULT_VALID
+            if self.out_of_tolerance:
+                status |= Status.OUT_OF_TOLERANCE
+        if err:
+            status |= Status.FAULT
+        return Header(status, self.ack_id, ErrorCode(err), self.heartbeat)
+
+    async def _plc_call(self, method: str, *args):
+        return await asyncio.get_running_loop().run_in_executor(self._plc_exec, getattr(self.plc, method), *args)
+
+    async def _sync(self) -> bool:
+        """Writes waiting values, then the header in one write. False if the link is down
+        (the poll loop reconnects and syncs again)."""
+        if not self.plc_up:
+            return False
+        async with self._lock:
+            try:
+                if self._pending_values is not None:
+                    await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
+                    self._pending_values = None
+                await self._plc_call("write_holding", self.s.regmap.header_addr, self.s.regmap.encode_header(self._header()))
+                return True
+            except _PLC_ERRORS as e:
+                self._plc_lost(e)
+                return False
+
+    def _plc_lost(self, e: Exception) -> None:
+        if self.plc_up:
+            log.warning("PLC link lost: %s", e, extra={"event": "plc_lost"})
+            self.stats["plc_lost"] += 1
+        self.plc_up = False
+
+    # -- tasks ------------------------------------------------------------------------
+    async def run(self, stop: asyncio.Event, ready: asyncio.Event | None = None) -> None:
+        """Runs until `stop` is set, then leaves the PLC a status without READY and closes everything."""
+        from photopose.daemon.statuspage import StatusServer
+
+        self._lock = asyncio.Lock()
+        server = None
+        if self.status_addr is not None:
+            server = StatusServer(self, *self.status_addr)
+            self.status_port = await server.start()
+        tasks = [asyncio.create_task(self._plc_loop(), name="plc"), asyncio.create_task(self._heartbeat_loop(), name="heartbeat")]
+        self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
+        if self.s.mode == "continuous":
+            tasks.append(asyncio.create_task(self._stream_loop(), name="stream"))
+        if ready is not None:
+            ready.set()
+        try:
+            await stop.wait()
+        finally:
+            for t in tasks + [self._camera_task, self._request_task]:
+                if t is not None:
+                    t.cancel()
+            await asyncio.gather(*(t for t in tasks + [self._camera_task, self._request_task] if t is not None), return_exceptions=True)
+            if server is not None:
+                await server.close()
+            await self._shutdown()
+
+    async def _shutdown(self) -> None:
+        if self.plc_up:
+            try:  # tell the PLC we are gone: no READY, heartbeat stops
+                header = self._header()
+                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr,
+                                                      self.s.regmap.encode_header(Header(header.status & ~(Status.READY | Status.BUSY), header.ack_id, header.error, header.heartbeat))), 2.0)
+            except (asyncio.TimeoutError, *_PLC_ERRORS):
+                pass
+        loop = asyncio.get_running_loop()
+        for ex, fn in ((self._plc_exec, self.plc.close), (self._cam_exec, self.source.close)):
+            try:
+                await asyncio.wait_for(loop.run_in_executor(ex, fn), 5.0)
+            except Exception as e:  # closing is best effort; the process is ending
+                log.warning("closing %s: %s", fn, e)
+        for ex in (self._plc_exec, self._cam_exec, self._work_exec, self.aux_exec):
+            await loop.run_in_executor(None, ex.shutdown, True)
+        log.info("stopped", extra={"event": "stopped"})
+
+    async def _heartbeat_loop(self) -> None:
+        addr = self.s.regmap.header_addr + 3
+        while True:
+            await asyncio.sleep(HEARTBEAT_S)
+            self.heartbeat = (self.heartbeat + 1) & 0xFFFF
+            if self.plc_up:
+                async with self._lock:
+                    try:
+                        await self._plc_call("write_holding", addr, [self.heartbeat])
+                    except _PLC_ERRORS as e:
+                        self._plc_lost(e)
+
+    async def _connect_plc(self) -> None:
+        await self._plc_call("close")
+        await self._plc_call("connect")
+        if not self._ack_known:
+            # The PLC's memory says what was answered last, so a restart answers nothing twice.
+            regs = await self._plc_call("read_holding", self.s.regmap.header_addr, HEADER_LEN)
+            self.ack_id = regs[1]
+            self._ack_known = True
+        self.plc_up = True
+        log.info("PLC connected", extra={"event": "plc_connected"})
+
+    async def _plc_loop(self) -> None:
+        backoff = Backoff(0.1, self.s.reconnect_max_s)
+        regmap = self.s.regmap
+        while True:
+            if not self.plc_up:
+                try:
+                    await self._connect_plc()
+                except _PLC_ERRORS as e:
+                    delay = backoff()
+                    log.debug("PLC connect failed (%s), retry in %.1f s", e, delay)
+                    await asyncio.sleep(delay)
+                    continue
+                backoff.reset()
+                await self._sync()
+            try:
+                regs = await self._plc_call("read_holding", regmap.command_base, COMMAND_LEN)
+            except _PLC_ERRORS as e:
+                self._plc_lost(e)
+                continue
+            seen_ns = time.perf_counter_ns()
+            request = regmap.decode_request(regs)
+            self.commanded = request.commanded
+            if self._is_new(request):
+                self._request_task = asyncio.create_task(self._answer(request, seen_ns))
+            await asyncio.sleep(self.s.poll_s)
+
+    def _is_new(self, request) -> bool:
+        if request.command == Command.IDLE or (self._request_task is not None and not self._request_task.done()):
+            return False
+        if self.s.mode == "continuous":
+            # The acknowledged id counts results here; only a reset is taken, once per id.
+            new = request.command == Command.RESET and request.request_id != self._last_request_id
+            self._last_request_id = request.request_id
+            return new
+        return request.request_id != self.ack_id
+
+    # -- answering --------------------------------------------------------------------
+    async def _answer(self, request, seen_ns: int) -> None:
+        if request.command == Command.RESET:
+            self.latched_error = ErrorCode.NONE
+            if self.s.mode != "continuous":
+                self.ack_id = request.request_id
+                self.result_valid = False
+            await self._sync()
+            log.info("fault reset", extra={"event": "reset", "request_id": request.request_id})
+            return
+        self.busy, self.result_valid = True, False
+        await self._sync()
+        if request.command == Command.MEASURE:
+            outcome = await self._measure(request.commanded)
+        else:
+            outcome = Outcome.failed(ErrorCode.UNKNOWN_COMMAND, f"unknown command {request.command}")
+        self._publish(outcome, request.request_id)
+        self.busy = False
+        written = await self._sync()
+        latency_ms = (time.perf_counter_ns() - seen_ns) / 1e6
+        self._record(outcome, request.request_id, latency_ms if written else None)
+
+    def _publish(self, outcome: Outcome, ack_id: int) -> None:
+        """Sets the state of an answer; the next _sync writes its values, then its header."""
+        self._pending_values = self.s.regmap.encode_values(outcome.values)
+        self.ack_id = ack_id & 0xFFFF
+        self.result_valid = outcome.ok
+        self.out_of_tolerance = outcome.out_of_tolerance
+        if outcome.ok:
+            self.latched_error = ErrorCode.NONE
+        elif outcome.error != self.device_error():
+            self.latched_error = outcome.error
+
+    def _record(self, outcome: Outcome, ack_id: int, latency_ms: float | None) -> None:
+        self.stats["answered"] += 1
+        self.stats["ok" if outcome.ok else f"error_{int(outcome.error)}"] += 1
+        if latency_ms is not None:
+            self.latency_ms.append(latency_ms)
+        self.last = {"request_id": ack_id, "ok": outcome.ok, "error": int(outcome.error), "reason": outcome.reason,
+                     "pose": outcome.values.pose.tolist(), "correction": outcome.values.correction.tolist(),
+                     "rms_px": outcome.values.rms_px, "n_points": outcome.values.n_points,
+                     "sigma_xyz_mm": outcome.values.sigma_xyz_mm.tolist(), "out_of_tolerance": outcome.out_of_tolerance,
+                     "latency_ms": latency_ms, "timing_ms": outcome.timing_ms, "time": time.time()}
+        level = logging.INFO if outcome.ok else logging.WARNING
+        log.log(level, "answered %d: %s", ack_id, "ok" if outcome.ok else f"error {int(outcome.error)} ({outcome.reason})",
+                extra={"event": "answer", **{k: v for k, v in self.last.items() if k != "time"}})
+
+    def _prior(self, commanded: np.ndarray | None) -> Pose | None:
+        """The last measured camera pose, when it is recent and the commanded pose (if any)
+        is near it: the robot has not moved far, so it starts the resection close."""
+        if self._last_good is None:
+            return None
+        W_from_P, W_from_M, t = self._last_good
+        if time.monotonic() - t > self.s.prior_max_age_s:
+            return None
+        if commanded is not None and np.isfinite(commanded).all():
+            d = Pose.from_opk(*commanded).inverse() @ W_from_M
+            angle = np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1)))
+            if np.linalg.norm(d.t) > self.s.prior_max_mm or angle > self.s.prior_max_deg:
+                return None
+        return W_from_P
+
+    async def _measure(self, commanded: np.ndarray | None) -> Outcome:
+        """Trigger, grab, compute. Never raises: every failure is an Outcome with its code."""
+        if self.camera_error:
+            return Outcome.failed(self.camera_error, "camera not available")
+        loop = asyncio.get_running_loop()
+        t0 = time.perf_counter()
+        try:
+            frame = await loop.run_in_executor(self._cam_exec, lambda: self.source.grab(timeout_s=self.s.grab_timeout_s))
+        except TimeoutError as e:
+            return Outcome.failed(ErrorCode.TIMEOUT, f"no frame within {self.s.grab_timeout_s:.3f} s: {e}")
+        except CameraError as e:
+            self._camera_lost(e)
+            return Outcome.failed(ErrorCode.CAMERA, f"camera: {e}")
+        grab_ms = (time.perf_counter() - t0) * 1e3
+        image = frame.image
+        prior = self._prior(commanded)
+        try:
+            outcome = await asyncio.wait_for(loop.run_in_executor(self._work_exec, self.measurer.measure, image, commanded, prior),
+                                             self.s.measure_timeout_s)
+        except asyncio.TimeoutError:
+            return Outcome.failed(ErrorCode.TIMEOUT, f"measurement took longer than {self.s.measure_timeout_s:.3f} s")
+        except Exception as e:  # a bug must become a fault the PLC sees, not a dead loop
+            log.exception("measurement raised")
+            outcome = Outcome.failed(ErrorCode.INTERNAL, f"{type(e).__name__}: {e}")
+        outcome.timing_ms["grab"] = grab_ms
+        self.last_frame = (image, outcome.detections, getattr(frame, "frame_id", None))
+        if outcome.ok:
+            self._last_good = (outcome.W_from_P, outcome.W_from_M, time.monotonic())
+        elif self.diagnostics is not None:
+            self.stats["diagnostics_saved"] += 1
+            info = {"frame_id": getattr(frame, "frame_id", None), "commanded": None if commanded is None else commanded.tolist()}
+            loop.run_in_executor(self.aux_exec, self.diagnostics.save, image, outcome, info)
+        return outcome
+
+    async def _stream_loop(self) -> None:
+        """Continuous mode: measure back to back at camera rate, each result acknowledged
+        with the next sequence number in the acknowledged-id register."""
+        seq = self.ack_id
+        while True:
+            if self.camera_error or not self.plc_up:
+                await asyncio.sleep(0.05)
+                continue
+            t0 = time.perf_counter_ns()
+            outcome = await self._measure(self.commanded)
+            seq = (seq + 1) & 0xFFFF
+            self._publish(outcome, seq)
+            written = await self._sync()
+            self._record(outcome, seq, (time.perf_counter_ns() - t0) / 1e6 if written else None)
+
+    # -- camera -----------------------------------------------------------------------
+    def _camera_lost(self, e: Exception) -> None:
+        log.warning("camera lost: %s", e, extra={"event": "camera_lost"})
+        self.stats["camera_lost"] += 1
+        self.camera_error = ErrorCode.CAMERA
+        self.latched_error = ErrorCode.CAMERA  # stays until a reset or a good measurement
+        if self._camera_task is None or self._camera_task.done():
+            self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
+
+    async def _open_camera(self) -> None:
+        loop = asyncio.get_running_loop()
+        backoff = Backoff(0.2, self.s.reconnect_max_s)
+        await self._sync()
+        while True:
+            try:
+                await loop.run_in_executor(self._cam_exec, self.source.close)
+                await loop.run_in_executor(self._cam_exec, self.source.open)
+                break
+            except CameraError as e:
+                delay = backoff()
+                log.debug("camera open failed (%s), retry in %.1f s", e, delay)
+                await asyncio.sleep(delay)
+        self.camera_error = ErrorCode.NONE
+        log.info("camera open", extra={"event": "camera_open"})
+        await self._sync()
+
+    # -- status -----------------------------------------------------------------------
+    def snapshot(self) -> dict:
+        h = self._header()
+        lat = np.array(self.latency_ms) if self.latency_ms else np.zeros(0)
+        pct = {f"p{q}": float(np.percentile(lat, q)) for q in (50, 90, 99)} if lat.size else {}
+        return {"status_bits": int(h.status), "status": [s.name.lower() for s in Status if s in h.status],
+                "error": int(h.error), "error_name": ErrorCode(h.error).name.lower(), "ack_id": h.ack_id,
+                "heartbeat": h.heartbeat, "mode": self.s.mode, "plc_connected": self.plc_up,
+                "camera_ok": not self.camera_error, "uptime_s": time.time() - self.started,
+                "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": _json_clean(self.last),
+                "status_port": self.status_port}
+
+
+def _json_clean(v):
+    """NaN and infinities become null, numpy scalars plain numbers: the snapshot is strict JSON."""
+    if isinstance(v, dict):
+        return {k: _json_clean(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_clean(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v

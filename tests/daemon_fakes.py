@@ -1,0 +1,142 @@
+"""In-process fakes for the daemon's tests: a PLC register bank and a frame source.
+
+Stand-ins for photopose.drivers.{modbus,camera} are installed only while those modules
+have not landed on main; they carry just the names the daemon imports."""
+
+from __future__ import annotations
+
+import struct
+import sys
+import threading
+import types
+
+import numpy as np
+
+try:
+    from photopose.drivers.modbus import ModbusError, pack_float32, unpack_float32  # noqa: F401
+except ImportError:
+    _ORDERS = {"ABCD": (0, 1, 2, 3), "CDAB": (2, 3, 0, 1), "BADC": (1, 0, 3, 2), "DCBA": (3, 2, 1, 0)}
+
+    class ModbusError(Exception):
+        pass
+
+    def pack_float32(values, order):
+        out = []
+        for v in values:
+            b = struct.pack(">f", v)
+            b = bytes(b[i] for i in _ORDERS[order])
+            out += [b[0] << 8 | b[1], b[2] << 8 | b[3]]
+        return out
+
+    def unpack_float32(regs, order):
+        out = []
+        for i in range(0, len(regs), 2):
+            b = bytes([regs[i] >> 8, regs[i] & 0xFF, regs[i + 1] >> 8, regs[i + 1] & 0xFF])
+            inv = [0] * 4
+            for k, j in enumerate(_ORDERS[order]):
+                inv[j] = b[k]
+            out.append(struct.unpack(">f", bytes(inv))[0])
+        return out
+
+    drivers = sys.modules.setdefault("photopose.drivers", types.ModuleType("photopose.drivers"))
+    drivers.__path__ = []
+    modbus = types.ModuleType("photopose.drivers.modbus")
+    modbus.ModbusError, modbus.pack_float32, modbus.unpack_float32 = ModbusError, pack_float32, unpack_float32
+    sys.modules["photopose.drivers.modbus"] = modbus
+    drivers.modbus = modbus
+
+try:
+    from photopose.drivers.camera import CameraError  # noqa: F401
+except ImportError:
+    class CameraError(Exception):
+        pass
+
+    drivers = sys.modules.setdefault("photopose.drivers", types.ModuleType("photopose.drivers"))
+    camera = types.ModuleType("photopose.drivers.camera")
+    camera.CameraError = CameraError
+    sys.modules["photopose.drivers.camera"] = camera
+    drivers.camera = camera
+
+
+class FakePlc:
+    """A PLC's holding registers in process, with the client interface of ModbusClient.
+    `down` makes every call fail as a lost link would; `writes` records (addr, values)."""
+
+    def __init__(self):
+        self.regs = [0] * 65536
+        self.down = False
+        self.connected = False
+        self.writes: list[tuple[int, list[int]]] = []
+        self.lock = threading.Lock()
+
+    def connect(self):
+        if self.down:
+            raise ModbusError("connection refused")
+        self.connected = True
+
+    def close(self):
+        self.connected = False
+
+    def _check(self):
+        if self.down or not self.connected:
+            self.connected = False
+            raise ModbusError("link down")
+
+    def read_holding(self, addr, count):
+        with self.lock:
+            self._check()
+            return list(self.regs[addr:addr + count])
+
+    def write_holding(self, addr, values):
+        with self.lock:
+            self._check()
+            self.regs[addr:addr + len(values)] = list(values)
+            self.writes.append((addr, list(values)))
+
+    # PLC side
+    def poke(self, addr, values):
+        with self.lock:
+            self.regs[addr:addr + len(values)] = list(values)
+
+    def peek(self, addr, count):
+        with self.lock:
+            return list(self.regs[addr:addr + count])
+
+
+class Frame:
+    def __init__(self, image, frame_id):
+        self.image, self.frame_id, self.timestamp_ns, self.status = image, frame_id, 0, "ok"
+
+
+class FakeSource:
+    """Serves the given images in turn; `gone` makes grab and open fail as a lost camera."""
+
+    def __init__(self, images):
+        self.images = list(images)
+        self.gone = False
+        self.is_open = False
+        self.n = 0
+        self.opens = 0
+
+    def open(self):
+        if self.gone:
+            raise CameraError("camera not found")
+        self.is_open = True
+        self.opens += 1
+
+    def close(self):
+        self.is_open = False
+
+    def grab(self, timeout_s=1.0):
+        if self.gone or not self.is_open:
+            raise CameraError("camera lost")
+        image = self.images[self.n % len(self.images)]
+        self.n += 1
+        return Frame(image, self.n)
+
+    def stats(self):
+        return {"frames": self.n}
+
+
+def blank(shape=(48, 64)):
+    return np.zeros(shape, np.uint8)

@@ -1,0 +1,117 @@
+"""The daemon's config file and register map: every config problem listed at once, the
+register codec in every word order."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import daemon_fakes  # noqa: F401  (installs driver stand-ins when missing)
+from photopose.daemon import config
+from photopose.daemon.config import ConfigError
+from photopose.daemon.registers import RESULT_LEN, VALUES_LEN, ErrorCode, Header, RegisterMap, Status, Values
+
+
+def write_cell(tmp_path, extra: str = "", **sections) -> str:
+    for name in ("camera.json", "field.csv", "handeye.json", "f0.png"):
+        (tmp_path / name).write_text("x")
+    text = """
+[camera]
+driver = "files"
+path = "f*.png"
+[calibration]
+camera = "camera.json"
+field = "field.csv"
+handeye = "handeye.json"
+[plc]
+port = 1502
+""" + extra
+    p = tmp_path / "cell.toml"
+    p.write_text(text)
+    return str(p)
+
+
+def test_valid_config_with_defaults_and_paths_relative_to_the_file(tmp_path):
+    path = write_cell(tmp_path)
+    cfg = config.parse(open(path).read(), path)
+    assert cfg.plc == {"host": "127.0.0.1", "port": 1502, "unit": 1, "word_order": "ABCD", "command_base": 0,
+                       "result_base": 100, "poll_ms": 20, "timeout_ms": 500}
+    assert cfg.calibration["camera"] == str(tmp_path / "camera.json")
+    assert cfg.calibration["bits"] == 14 and cfg.daemon["mode"] == "request"
+    assert cfg.status["host"] == "127.0.0.1"
+
+
+def test_every_error_listed_at_once(tmp_path):
+    path = write_cell(tmp_path, """
+[plc2]
+x = 1
+[quality]
+max_rms_px = -1
+colour = "red"
+[daemon]
+mode = "sometimes"
+[status]
+port = "80"
+""")
+    text = open(path).read().replace('port = 1502', 'port = 70000\nword_order = "ABDC"\nresult_base = 5').replace('driver = "files"', 'driver = "usb"')
+    text = text.replace('handeye = "handeye.json"', 'handeye = "missing.json"')
+    with pytest.raises(ConfigError) as e:
+        config.parse(text, path)
+    keys = {k for k, _, _ in e.value.errors}
+    assert keys == {"plc2", "quality.max_rms_px", "quality.colour", "daemon.mode", "status.port", "plc.port",
+                    "plc.word_order", "plc.result_base", "camera.driver", "calibration.handeye"}
+    msg = str(e.value)
+    assert msg.startswith(path) and "plc.port = 70000: must be in 1..65535" in msg and "10 configuration error(s)" in msg
+    assert "overlaps command block 0..13" in msg and "unknown key" in msg
+
+
+def test_required_keys_and_driver_specific_keys(tmp_path):
+    with pytest.raises(ConfigError) as e:
+        config.parse('[camera]\ndriver = "aravis"\n', str(tmp_path / "c.toml"))
+    keys = {k for k, _, _ in e.value.errors}
+    assert keys == {"camera.address", "calibration.camera", "calibration.field", "calibration.handeye"}
+    with pytest.raises(ConfigError) as e:
+        config.parse('[camera]\ndriver = "files"\npath = "nothing*.png"\n[calibration]\ncamera=1\nfield="f"\nhandeye="h"\nbits=13', str(tmp_path / "c.toml"))
+    errors = {k: why for k, _, why in e.value.errors}
+    assert errors["camera.path"] == "matches no file" and errors["calibration.camera"] == "must be a string"
+    assert errors["calibration.bits"] == "must be even, 8..20"
+
+
+def test_bad_toml_and_missing_file(tmp_path):
+    from photopose.errors import InputError
+
+    with pytest.raises(InputError, match="invalid TOML"):
+        config.parse("[camera\n", "x.toml")
+    with pytest.raises(InputError, match="file not found"):
+        config.load(tmp_path / "none.toml")
+
+
+@pytest.mark.parametrize("order,regs", [("ABCD", [0x42F6, 0xE979]), ("CDAB", [0xE979, 0x42F6]),
+                                        ("BADC", [0xF642, 0x79E9]), ("DCBA", [0x79E9, 0xF642])])
+def test_register_codec_word_orders(order, regs):
+    m = RegisterMap(0, 100, order)
+    req = m.encode_request(1, 42, [123.456, 0, 0, 0, 0, 0])
+    assert req[:4] == [1, 42] + regs
+    decoded = m.decode_request(req)
+    assert decoded.command == 1 and decoded.request_id == 42
+    assert decoded.commanded[0] == pytest.approx(123.456, rel=1e-7)
+    v = Values(np.array([123.456, 2, 3, 4, 5, 6.0]), np.arange(6.0), 0.25, 77, np.array([0.01, 0.02, 0.03]))
+    enc = m.encode_values(v)
+    assert len(enc) == VALUES_LEN == RESULT_LEN - 4 and enc[:2] == regs and enc[26] == 77
+    back = m.decode_values(enc)
+    np.testing.assert_allclose(back.pose, v.pose, rtol=1e-7)
+    np.testing.assert_allclose(back.sigma_xyz_mm, v.sigma_xyz_mm, rtol=1e-6)
+    nan = m.decode_values(m.encode_values(Values()))
+    assert all(math.isnan(x) for x in list(nan.pose) + list(nan.correction) + [nan.rms_px]) and nan.n_points == 0
+    h = Header(Status.READY | Status.FAULT, 0x1FFFF, ErrorCode.QUALITY_GATE, 7)
+    assert m.encode_header(h) == [9, 0xFFFF, 2, 7]
+
+
+def test_register_map_rejects_overlap_and_bad_order():
+    with pytest.raises(ValueError, match="overlaps"):
+        RegisterMap(0, 10)
+    with pytest.raises(ValueError, match="word order"):
+        RegisterMap(0, 100, "ABDC")
+    RegisterMap(37, 0)  # adjacent blocks are fine

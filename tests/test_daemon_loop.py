@@ -1,0 +1,183 @@
+"""The daemon's loop against an in-process PLC register bank and frame source, with a fake
+measurement: the handshake, write order, exactly-once answers, faults and recovery."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+import numpy as np
+import pytest
+
+import daemon_fakes as fakes  # noqa: F401  (installs driver stand-ins when missing)
+from photopose import Pose
+from photopose.daemon.measure import Outcome
+from photopose.daemon.registers import ErrorCode, RegisterMap, Status, Values
+from photopose.daemon.service import Daemon, Settings
+
+REGMAP = RegisterMap(0, 100, "CDAB")
+
+
+class FakeMeasurer:
+    def __init__(self):
+        self.fail: ErrorCode | None = None
+        self.priors = []
+
+    def measure(self, image, commanded, prior):
+        self.priors.append(prior)
+        if self.fail:
+            return Outcome.failed(self.fail, "fake failure")
+        pose = Pose.from_opk(*commanded)
+        values = Values(commanded + 0.001, np.full(6, 0.001), 0.05, 40, np.full(3, 0.002))
+        return Outcome(True, values=values, W_from_P=pose, W_from_M=pose)
+
+
+async def until(cond, timeout=3.0):
+    t = time.monotonic() + timeout
+    while not cond():
+        if time.monotonic() > t:
+            raise AssertionError("condition not reached in time")
+        await asyncio.sleep(0.005)
+
+
+def header(plc):
+    return REGMAP.decode_header(plc.peek(100, 4))
+
+
+def request(plc, rid, command=1, pose=(100.0, 200.0, 300.0, 1.0, 2.0, 3.0)):
+    plc.poke(0, REGMAP.encode_request(command, rid, pose))
+
+
+async def run_with(plc, source, measurer, body, mode="request"):
+    d = Daemon(Settings(REGMAP, poll_s=0.005, mode=mode, reconnect_max_s=0.2), plc, source, measurer)
+    stop = asyncio.Event()
+    task = asyncio.create_task(d.run(stop))
+    try:
+        await until(lambda: Status.READY in header(plc).status)
+        await body(d)
+    finally:
+        stop.set()
+        await task
+    return d
+
+
+def test_request_answered_once_values_before_ack(arun):
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+
+    async def body(d):
+        hb = header(plc).heartbeat
+        await asyncio.sleep(0.25)
+        assert header(plc).heartbeat != hb, "heartbeat must change at least every 200 ms"
+        for rid in (7, 8):
+            request(plc, rid)
+            await until(lambda: header(plc).ack_id == rid)
+            h = header(plc)
+            assert h.status == Status.READY | Status.RESULT_VALID and h.error == ErrorCode.NONE
+            v = REGMAP.decode_values(plc.peek(104, 33))
+            np.testing.assert_allclose(v.pose, np.array([100, 200, 300, 1, 2, 3]) + 0.001, atol=1e-4)
+            assert v.n_points == 40 and v.rms_px == pytest.approx(0.05)
+        await asyncio.sleep(0.1)  # more polls of the same id answer nothing
+
+    d = arun(run_with(plc, source, m, body))
+    # Every header write with a new ack id comes right after the values write; each id once.
+    header_writes = [(i, w) for i, (a, w) in enumerate(plc.writes) if a == 100]
+    first_ack = {}
+    for i, w in header_writes:
+        first_ack.setdefault(w[1], i)
+    for rid in (7, 8):
+        i = first_ack[rid]
+        assert plc.writes[i - 1][0] == 104, "values must be written before the acknowledging header"
+        busy = [w for j, w in header_writes if j < i and w[0] & Status.BUSY]
+        assert busy, "busy must be shown before the answer"
+    assert source.n == 2 and d.stats["answered"] == 2
+    assert m.priors[0] is None and m.priors[1] is not None, "the last pose is the prior when it fits"
+    assert header(plc).status & Status.READY == 0, "a stopped daemon is not ready"
+
+
+def test_failures_reset_and_camera_loss(arun):
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+
+    async def body(d):
+        m.fail = ErrorCode.TOO_FEW_TARGETS
+        request(plc, 1)
+        await until(lambda: header(plc).ack_id == 1)
+        h = header(plc)
+        assert h.status == Status.READY | Status.FAULT and h.error == ErrorCode.TOO_FEW_TARGETS
+        assert all(math.isnan(x) for x in REGMAP.decode_values(plc.peek(104, 33)).pose), "no stale pose"
+        request(plc, 2, command=2)
+        await until(lambda: header(plc).ack_id == 2)
+        assert header(plc).status == Status.READY and header(plc).error == ErrorCode.NONE
+        request(plc, 3, command=9)
+        await until(lambda: header(plc).ack_id == 3)
+        assert header(plc).error == ErrorCode.UNKNOWN_COMMAND
+        m.fail = None
+        source.gone = True
+        request(plc, 4)
+        await until(lambda: header(plc).ack_id == 4)
+        h = header(plc)
+        assert h.error == ErrorCode.CAMERA and Status.FAULT in h.status and Status.READY not in h.status
+        request(plc, 5)
+        await until(lambda: header(plc).ack_id == 5)
+        assert header(plc).error == ErrorCode.CAMERA, "requests while the camera is gone are answered with the fault"
+        source.gone = False
+        await until(lambda: Status.READY in header(plc).status)
+        assert header(plc).error == ErrorCode.CAMERA, "the camera fault stays latched until reset"
+        request(plc, 6)
+        await until(lambda: header(plc).ack_id == 6)
+        assert header(plc).status == Status.READY | Status.RESULT_VALID and header(plc).error == 0
+
+    arun(run_with(plc, source, m, body))
+    assert source.opens >= 2
+
+
+def test_plc_gone_and_back(arun):
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+
+    async def body(d):
+        plc.down = True
+        await until(lambda: not d.plc_up)
+        request(plc, 11)  # the PLC asks while the link is down
+        hb = plc.peek(103, 1)
+        await asyncio.sleep(0.3)
+        assert plc.peek(103, 1) == hb, "no heartbeat while the link is down"
+        plc.down = False
+        await until(lambda: header(plc).ack_id == 11)
+        assert header(plc).status == Status.READY | Status.RESULT_VALID
+        hb = header(plc).heartbeat
+        await asyncio.sleep(0.25)
+        assert header(plc).heartbeat != hb
+
+    d = arun(run_with(plc, source, m, body))
+    assert d.stats["plc_lost"] >= 1 and d.stats["answered"] == 1
+
+
+def test_restart_answers_nothing_twice(arun):
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+    request(plc, 21)
+    plc.poke(100, [Status.READY | Status.RESULT_VALID, 21, 0, 0])  # answered by a previous run
+
+    async def body(d):
+        await asyncio.sleep(0.1)
+        assert d.stats["answered"] == 0
+        request(plc, 22)
+        await until(lambda: header(plc).ack_id == 22)
+
+    d = arun(run_with(plc, source, m, body))
+    assert d.stats["answered"] == 1
+
+
+def test_continuous_mode_streams(arun):
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+    request(plc, 0, command=0)
+
+    async def body(d):
+        seen = set()
+        t = time.monotonic() + 1.0
+        while time.monotonic() < t and len(seen) < 5:
+            seen.add(header(plc).ack_id)
+            await asyncio.sleep(0.002)
+        assert len(seen) >= 5, "results must stream with a changing sequence number"
+
+    d = arun(run_with(plc, source, m, body, mode="continuous"))
+    assert d.stats["ok"] >= 5
