@@ -1,49 +1,17 @@
 """In-process fakes for the daemon's tests: a PLC register bank and a frame source.
 
-Stand-ins for photopose.drivers.{modbus,camera} are installed only while those modules
-have not landed on main; they carry just the names the daemon imports."""
+A stand-in for photopose.drivers.camera is installed only while that module has not
+landed on main; it carries just the names the daemon imports."""
 
 from __future__ import annotations
 
-import struct
 import sys
 import threading
 import types
 
 import numpy as np
 
-try:
-    from photopose.drivers.modbus import ModbusError, pack_float32, unpack_float32  # noqa: F401
-except ImportError:
-    _ORDERS = {"ABCD": (0, 1, 2, 3), "CDAB": (2, 3, 0, 1), "BADC": (1, 0, 3, 2), "DCBA": (3, 2, 1, 0)}
-
-    class ModbusError(Exception):
-        pass
-
-    def pack_float32(values, order):
-        out = []
-        for v in values:
-            b = struct.pack(">f", v)
-            b = bytes(b[i] for i in _ORDERS[order])
-            out += [b[0] << 8 | b[1], b[2] << 8 | b[3]]
-        return out
-
-    def unpack_float32(regs, order):
-        out = []
-        for i in range(0, len(regs), 2):
-            b = bytes([regs[i] >> 8, regs[i] & 0xFF, regs[i + 1] >> 8, regs[i + 1] & 0xFF])
-            inv = [0] * 4
-            for k, j in enumerate(_ORDERS[order]):
-                inv[j] = b[k]
-            out.append(struct.unpack(">f", bytes(inv))[0])
-        return out
-
-    drivers = sys.modules.setdefault("photopose.drivers", types.ModuleType("photopose.drivers"))
-    drivers.__path__ = []
-    modbus = types.ModuleType("photopose.drivers.modbus")
-    modbus.ModbusError, modbus.pack_float32, modbus.unpack_float32 = ModbusError, pack_float32, unpack_float32
-    sys.modules["photopose.drivers.modbus"] = modbus
-    drivers.modbus = modbus
+from photopose.drivers.modbus import ModbusError
 
 try:
     from photopose.drivers.camera import CameraError  # noqa: F401
@@ -54,6 +22,7 @@ except ImportError:
     drivers = sys.modules.setdefault("photopose.drivers", types.ModuleType("photopose.drivers"))
     camera = types.ModuleType("photopose.drivers.camera")
     camera.CameraError = CameraError
+    camera.open_source = lambda kind, **settings: None
     sys.modules["photopose.drivers.camera"] = camera
     drivers.camera = camera
 

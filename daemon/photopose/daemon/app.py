@@ -17,8 +17,7 @@ log = logging.getLogger("photopose.daemon")
 
 
 def camera_settings(cam: dict) -> dict:
-    keys = {"files": ("path",), "mock": (), "aravis": ("address", "exposure_us", "gain_db", "pixel_format")}[cam["driver"]]
-    return {k: cam[k] for k in keys if cam.get(k) is not None}
+    return dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" else {}))
 
 
 def build(config: Config, *, plc=None, source=None) -> Daemon:

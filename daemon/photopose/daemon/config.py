@@ -34,11 +34,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
     "camera": {
         "driver": (str, _REQUIRED, _choice("aravis", "files", "mock")),
         "path": (str, None, None),  # files: glob of PNG/TIFF frames
-        "address": (str, None, None),  # aravis: IP address or serial number
         "timeout_ms": (int, 1000, _range(1, 60000)),
-        "exposure_us": (_NUM, None, _positive),
-        "gain_db": (_NUM, None, _range(0, 48)),
-        "pixel_format": (str, None, _choice("Mono8", "Mono12", "Mono16")),
+        # any other key is a setting of the driver (address, exposure_us, trigger, ...),
+        # checked by photopose.drivers.camera.open_source
     },
     "calibration": {
         "camera": (str, _REQUIRED, None),
@@ -153,7 +151,9 @@ def _parse(text: str, path: str) -> tuple[Config, list[tuple[str, Any, str]]]:
         given = raw.get(sname, {}) if isinstance(raw.get(sname, {}), dict) else {}
         out = {}
         for key in given:
-            if key not in keys:
+            if sname == "camera" and key not in keys:
+                out.setdefault("settings", {})[key] = given[key]
+            elif key not in keys:
                 errors.append((f"{sname}.{key}", given[key], "unknown key (known: " + ", ".join(keys) + ")"))
         for key, (types, default, check) in keys.items():
             if key not in given:
@@ -185,8 +185,16 @@ def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
             errors.append(("camera.path", _MISSING, "required for driver 'files'"))
         elif not glob.glob(cam["path"]):
             errors.append(("camera.path", raw["camera"]["path"], "matches no file"))
-    if cam["driver"] == "aravis" and not cam["address"]:
-        errors.append(("camera.address", _MISSING, "required for driver 'aravis'"))
+    cam.setdefault("settings", {})
+    if cam["driver"] in ("aravis", "files", "mock"):
+        from photopose.drivers.camera import open_source
+
+        settings = dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" and cam["path"] else {}))
+        if cam["driver"] != "files" or cam["path"]:
+            try:
+                open_source(cam["driver"], **settings)  # checks the settings, opens nothing
+            except ValueError as e:
+                errors.append(("camera.driver", cam["driver"], str(e)))
     for key in ("camera", "field", "handeye"):
         p = cal[key]
         if p and not os.path.isfile(p):

@@ -1,9 +1,9 @@
-"""One measurement as the daemon answers it: end pose from a frame, the daemon's quality gate,
-the correction against the commanded pose and its tolerance check, as register values."""
+"""One measurement as the daemon answers it: end pose and quality gate
+(photopose.pipeline.measure_end_pose), the correction against the commanded pose and its
+tolerance check (photopose.pipeline.correction), as register values."""
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -62,30 +62,23 @@ class Measurer:
         cam = self.cal.camera
         if image.ndim != 2 or image.shape != (cam.height, cam.width):
             return Outcome.failed(ErrorCode.CONFIGURATION, f"frame is {image.shape[::-1]} px but the camera file says {cam.width}x{cam.height}")
+        g = self.gate
+        gates = dict(min_targets=g.min_points, max_rms_px=g.max_rms_px, max_sigma_mm=g.max_sigma_mm, max_sigma_deg=g.max_sigma_deg)
         t0 = time.perf_counter()
-        end = pipeline.measure_end_pose(image, cam, self.cal.field, self.cal.M_from_P, bits=self.cal.bits, prior=prior)
-        if not end.ok and prior is not None:
+        end = pipeline.measure_end_pose(image, cam, self.cal.field, self.cal.M_from_P, bits=self.cal.bits, prior=prior, **gates)
+        if not end.ok and prior is not None and end.error_code != ErrorCode.TOO_FEW_TARGETS:
             # A prior from another place can mislead the solution: try once without it.
-            end = pipeline.measure_end_pose(image, cam, self.cal.field, self.cal.M_from_P, bits=self.cal.bits, prior=None)
-        timing = dict(getattr(end, "timing_ms", {}) or {})
+            end = pipeline.measure_end_pose(image, cam, self.cal.field, self.cal.M_from_P, bits=self.cal.bits, prior=None, **gates)
+        timing = dict(end.timing_ms)
         timing["measure"] = (time.perf_counter() - t0) * 1e3
         common = dict(detections=end.detections, timing_ms=timing)
         if not end.ok:
-            code = end.error_code if end.error_code in (ErrorCode.TOO_FEW_TARGETS, ErrorCode.QUALITY_GATE) else ErrorCode.QUALITY_GATE
-            return Outcome.failed(code, end.reason or "measurement failed", **common)
-        g = self.gate
-        sigma = np.asarray(end.sigma, dtype=float)
+            return Outcome.failed(ErrorCode(end.error_code), end.reason, **common)
         pose6 = end.W_from_M.opk()
-        if end.n_points < g.min_points:
-            return Outcome.failed(ErrorCode.TOO_FEW_TARGETS, f"{end.n_points} points used, the gate needs {g.min_points}", **common)
-        if not (np.isfinite(pose6).all() and np.isfinite(sigma).all() and math.isfinite(end.rms_px)):
-            return Outcome.failed(ErrorCode.QUALITY_GATE, "pose or its sigma is not finite", **common)
-        if end.rms_px > g.max_rms_px:
-            return Outcome.failed(ErrorCode.QUALITY_GATE, f"image RMS {end.rms_px:.3f} px > {g.max_rms_px} px", **common)
-        if sigma[:3].max() > g.max_sigma_mm or sigma[3:].max() > g.max_sigma_deg:
-            return Outcome.failed(ErrorCode.QUALITY_GATE, f"sigma {np.round(sigma, 5).tolist()} beyond {g.max_sigma_mm} mm / {g.max_sigma_deg} deg", **common)
+        if not np.isfinite(pose6).all():
+            return Outcome.failed(ErrorCode.QUALITY_GATE, "pose is not finite", **common)
         correction, out_of_tol = self._correction(end.W_from_M, commanded)
-        values = Values(pose6, correction, float(end.rms_px), int(end.n_points), sigma[:3].copy())
+        values = Values(pose6, correction, float(end.rms_px), int(end.n_points), np.asarray(end.sigma[:3], dtype=float))
         return Outcome(True, ErrorCode.NONE, "", values, out_of_tol, end.W_from_P, end.W_from_M, **common)
 
     def _correction(self, W_from_M: Pose, commanded: np.ndarray | None) -> tuple[np.ndarray, bool]:
@@ -95,4 +88,4 @@ class Measurer:
         if commanded is None or not np.isfinite(commanded).all():
             return np.full(6, np.nan), False
         result = pipeline.correction(W_from_M, Pose.from_opk(*commanded), self.gate.position_tol_mm, self.gate.angle_tol_deg)
-        return np.asarray(result.vector, dtype=float), not bool(result.within_tolerance)
+        return np.asarray(result.vector, dtype=float), not result.in_tolerance

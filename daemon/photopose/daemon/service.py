@@ -326,6 +326,11 @@ class Daemon:
             self._camera_lost(e)
             return Outcome.failed(ErrorCode.CAMERA, f"camera: {e}")
         grab_ms = (time.perf_counter() - t0) * 1e3
+        if frame.status == "timeout":
+            return Outcome.failed(ErrorCode.TIMEOUT, f"no frame within {self.s.grab_timeout_s:.3f} s")
+        if frame.status != "ok" or frame.image is None:
+            # an incomplete frame is never measured; the link itself is still up
+            return Outcome.failed(ErrorCode.CAMERA, f"frame {frame.frame_id} {frame.status}")
         image = frame.image
         prior = self._prior(commanded)
         try:
@@ -379,9 +384,9 @@ class Daemon:
                 await loop.run_in_executor(self._cam_exec, self.source.close)
                 await loop.run_in_executor(self._cam_exec, self.source.open)
                 break
-            except CameraError as e:
+            except Exception as e:  # CameraError, or InputError from a files source: retry either way
                 delay = backoff()
-                log.debug("camera open failed (%s), retry in %.1f s", e, delay)
+                log.warning("camera open failed (%s), retry in %.1f s", e, delay, extra={"event": "camera_open_failed"})
                 await asyncio.sleep(delay)
         self.camera_error = ErrorCode.NONE
         log.info("camera open", extra={"event": "camera_open"})
