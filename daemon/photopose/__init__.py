@@ -18,10 +18,24 @@ from photopose._core import (  # noqa: F401
 )
 
 # detection (issue 3)
+from photopose._core import (  # noqa: F401
+    DetectionSummary,
+    Detections,
+    Detector,
+    detect,
+    valid_codes,
+)
 
 # camera models and resection (issue 4)
 
 # survey, hand-eye, end pose, correction (issue 5)
+from photopose._core import (  # noqa: F401
+    BundleOptions,
+    BundleResult,
+    BundleSummary,
+    bundle_adjust,
+    bundle_project,
+)
 
 # drivers (issue 6)
 
