@@ -196,10 +196,10 @@ def test_the_protocol_document_example_is_valid():
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "tracker-protocol.md").read_text()
     example = doc.split("## Example", 1)[1].split("```")[1]
-    lines = [ln[2:] for ln in example.strip().splitlines()]
+    lines = example.strip().splitlines()
     assert len(lines) == 8
     for ln in lines:
-        fields = decode_frame(ln.encode())
+        fields = decode_frame(ln[2:].encode())
         assert isinstance(fields, tuple), (ln, fields)
-        if ln[0] not in "MS" or ln.startswith("ST"):  # bridge lines parse as replies
+        if ln.startswith("<"):  # bridge to client
             assert not isinstance(parse_reply(fields), Malformed), ln
