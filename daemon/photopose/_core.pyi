@@ -113,7 +113,7 @@ class BundleOptions:
     num_threads: int
     compute_covariance: bool
     max_covariance_unknowns: int
-    max_correlation: float
+    max_intrinsic_effect: float
     def __init__(self, **options: object) -> None: ...
     def check(self) -> None: ...
 
@@ -132,6 +132,7 @@ class BundleSummary:
     time_s: float
     free_network: bool
     max_correlation_with_pose: Array
+    intrinsic_effect: Array
     warnings: list[str]
 
 class BundleResult:
