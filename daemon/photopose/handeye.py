@@ -125,6 +125,13 @@ class Station:
         self.covariance = Jm @ self.cov_W_from_M @ Jm.T + J2 @ self.cov_W_from_P @ J2.T
 
 
+def station_from_resection(name: str, resection, control: ControlFrame) -> Station:
+    """A Station from a successful photopose.resect result and the station's control frame."""
+    cov = unc.tangent_from_opk_cov(resection.pose, np.asarray(resection.covariance))
+    return Station(name, resection.pose, cov, control.W_from_M, control.covariance, rms_px=float(resection.rms_px),
+                   n_points=int(resection.n_points), control=control)
+
+
 @dataclass
 class StationResidual:
     name: str

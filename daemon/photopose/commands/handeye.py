@@ -69,9 +69,7 @@ def run(args) -> int:
             raise MeasurementError(f"{path}: resection failed: {res.reason}")
         if not res.rms_px <= args.max_rms_px:
             raise MeasurementError(f"{path}: resection RMS {res.rms_px:.3f} px > {args.max_rms_px} px")
-        stations.append(he.Station(os.path.basename(path), res.pose, unc.tangent_from_opk_cov(res.pose, np.asarray(res.covariance)),
-                                   control.W_from_M, control.covariance, rms_px=float(res.rms_px), n_points=int(res.n_points),
-                                   control=control))
+        stations.append(he.station_from_resection(os.path.basename(path), res, control))
     result = he.solve(stations, args.max_station_chi2)
     datum_rms, cp_rows = he.control_point_residuals(result, stations)
     per_station = []
