@@ -20,6 +20,16 @@ from photopose._core import (  # noqa: F401
 # detection (issue 3)
 
 # camera models and resection (issue 4)
+from photopose._core import (  # noqa: F401, E402
+    Camera,
+    CameraConversion,
+    Resection,
+    ResectionOptions,
+    ResectionSummary,
+    refine_pose,
+)
+from photopose.camera import camera_from_dict, read_camera, write_camera  # noqa: F401, E402
+from photopose.resection import resect  # noqa: F401, E402
 
 # survey, hand-eye, end pose, correction (issue 5)
 

@@ -52,6 +52,100 @@ def control_frame_fit(nominal: npt.ArrayLike, measured: npt.ArrayLike, weights: 
 
 # --- camera models and resection (issue 4) ---
 
+class CameraConversion:
+    camera: "Camera"
+    rms_px: float
+    max_px: float
+    @property
+    def n_samples(self) -> int: ...
+    @property
+    def iterations(self) -> int: ...
+    @property
+    def exact(self) -> bool: ...
+
+class Camera:
+    """Camera model "opencv" or "australis" (SPEC.md section 2, docs/camera-models.md)."""
+
+    def __init__(self, model: str, width: int, height: int, params: dict[str, float]) -> None: ...
+    @staticmethod
+    def from_dict(data: dict) -> "Camera": ...  # photopose.camera.camera_from_dict (InputError)
+    def to_dict(self) -> dict: ...
+    def to_opencv(self) -> "Camera": ...
+    def to_australis(self, pixel_size_mm: Optional[float] = None) -> "Camera": ...
+    @property
+    def model(self) -> str: ...
+    @property
+    def width(self) -> int: ...
+    @property
+    def height(self) -> int: ...
+    @property
+    def params(self) -> dict[str, float]: ...
+    @property
+    def parameter_names(self) -> list[str]: ...
+    @property
+    def intrinsic_names(self) -> list[str]: ...
+    @property
+    def focal_px(self) -> float: ...
+    def project(self, points_P: npt.ArrayLike) -> Array: ...
+    def project_jacobian(self, point_P: npt.ArrayLike) -> Optional[tuple[Array, Array, Array]]: ...
+    def distort(self, normalized: npt.ArrayLike) -> Array: ...
+    def undistort(self, pixels: npt.ArrayLike) -> Array: ...
+    def convert(self, model: str, pixel_size_mm: float = 0.00345, grid_x: int = 49, grid_y: int = 41) -> CameraConversion: ...
+
+class ResectionOptions:
+    min_points: int
+    max_rms_px: float
+    outlier_threshold_px: float
+    min_inlier_fraction: float
+    ransac_max_iterations: int
+    ransac_confidence: float
+    ransac_seed: int
+    match_plain: bool
+    plain_gate_px: float
+    plain_ambiguity_ratio: float
+    ambiguity_rms_ratio: float
+    max_condition: float
+    min_line_ratio: float
+    min_coverage: float
+    max_sigma_mm: float
+    max_sigma_deg: float
+    min_sigma_px: float
+    max_iterations: int
+    def __init__(self) -> None: ...
+    def check(self) -> None: ...
+
+class ResectionSummary:
+    init: str
+    n_id_matches: int
+    n_plain_matches: int
+    n_unknown_ids: int
+    duplicate_ids: list[int]
+    ransac_iterations: int
+    lm_iterations: int
+    condition: float
+    line_ratio: float
+    coverage: float
+    second_minimum_rms_px: float
+
+class Resection:
+    ok: bool
+    reason: str
+    estimate: Pose
+    rms_px: float
+    n_points: int
+    used_ids: list[int]
+    outliers: list[int]
+    residuals_px: Array
+    covariance: Array
+    summary: ResectionSummary
+    @property
+    def pose(self) -> Optional[Pose]: ...
+    @property
+    def sigma(self) -> Array: ...
+    def __bool__(self) -> bool: ...
+
+def refine_pose(camera: Camera, world: npt.ArrayLike, xy: npt.ArrayLike, start: Pose, max_iterations: int = 50) -> tuple[Pose, float, int, bool]: ...
+
 # --- bundle adjustment (issue 5) ---
 
 # --- drivers (issue 6) ---

@@ -1,0 +1,317 @@
+#include "camera/camera.h"
+
+#include <Eigen/Cholesky>
+
+#include <cmath>
+
+#include "common/check.h"
+
+namespace photopose {
+
+namespace {
+enum OpenCvIndex { kFx, kFy, kCx, kCy, kK1, kK2, kP1, kP2, kK3 };
+enum AustralisIndex { kC, kXp, kYp, kAK1, kAK2, kAK3, kAP1, kAP2, kB1, kB2, kPixelSize };
+}  // namespace
+
+const char* CameraModelName(CameraModel model) { return model == CameraModel::kOpenCv ? "opencv" : "australis"; }
+
+CameraModel CameraModelFromName(const std::string& name) {
+  if (name == "opencv") return CameraModel::kOpenCv;
+  if (name == "australis") return CameraModel::kAustralis;
+  PHOTOPOSE_CHECK(false, "unknown camera model '", name, "' (expected \"opencv\" or \"australis\")");
+  return CameraModel::kOpenCv;
+}
+
+const std::vector<std::string>& Camera::ParameterNames(CameraModel model) {
+  static const std::vector<std::string> opencv = {"fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"};
+  static const std::vector<std::string> australis = {"c",  "xp", "yp", "K1", "K2", "K3",
+                                                     "P1", "P2", "B1", "B2", "pixel_size_mm"};
+  return model == CameraModel::kOpenCv ? opencv : australis;
+}
+
+Camera::Camera(CameraModel model, int width, int height, const std::vector<double>& params)
+    : model_(model), width_(width), height_(height) {
+  PHOTOPOSE_CHECK(static_cast<int>(params.size()) == num_params(), CameraModelName(model), " camera needs ",
+                  num_params(), " parameters, got ", params.size());
+  for (size_t i = 0; i < params.size(); ++i) p_[i] = params[i];
+  Check();
+}
+
+void Camera::Check() const {
+  PHOTOPOSE_CHECK(width_ > 0 && height_ > 0, "camera width and height must be > 0, got ", width_, "x", height_);
+  const auto& names = ParameterNames(model_);
+  for (int i = 0; i < num_params(); ++i) PHOTOPOSE_CHECK(std::isfinite(p_[i]), "camera parameter ", names[i], " is not finite");
+  if (model_ == CameraModel::kOpenCv) {
+    PHOTOPOSE_CHECK(p_[kFx] > 0 && p_[kFy] > 0, "focal lengths fx, fy must be > 0");
+  } else {
+    PHOTOPOSE_CHECK(p_[kC] > 0, "principal distance c must be > 0");
+    PHOTOPOSE_CHECK(p_[kPixelSize] > 0, "pixel_size_mm must be > 0");
+    PHOTOPOSE_CHECK(p_[kB1] > -0.5, "affinity B1 must be > -0.5");
+  }
+}
+
+double Camera::FocalPx() const {
+  if (model_ == CameraModel::kOpenCv) return 0.5 * (p_[kFx] + p_[kFy]);
+  return p_[kC] / p_[kPixelSize];
+}
+
+bool Camera::Project(const Eigen::Vector3d& X, Eigen::Vector2d* px, Eigen::Matrix<double, 2, 3>* d_point,
+                     IntrinsicsJacobian* d_intrinsics) const {
+  if (!(X.z() > 0)) return false;
+  const double iz = 1.0 / X.z();
+  const Eigen::Vector2d xn(X.x() * iz, X.y() * iz);
+  Eigen::Matrix2d d_xn;
+  if (!PixelFromNormalized(xn, px, d_point ? &d_xn : nullptr, d_intrinsics)) return false;
+  if (d_point) {
+    // ∂(x, y)/∂X = [1/Z 0 −x/Z; 0 1/Z −y/Z]
+    Eigen::Matrix<double, 2, 3> dn;
+    dn << iz, 0, -xn.x() * iz, 0, iz, -xn.y() * iz;
+    *d_point = d_xn * dn;
+  }
+  return true;
+}
+
+bool Camera::PixelFromNormalized(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn,
+                                 IntrinsicsJacobian* d_intrinsics) const {
+  return model_ == CameraModel::kOpenCv ? OpenCvPixel(xn, px, d_xn, d_intrinsics)
+                                        : AustralisPixel(xn, px, d_xn, d_intrinsics);
+}
+
+bool Camera::OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn,
+                         IntrinsicsJacobian* d_in) const {
+  const double x = xn.x(), y = xn.y();
+  const double k1 = p_[kK1], k2 = p_[kK2], k3 = p_[kK3], p1 = p_[kP1], p2 = p_[kP2];
+  const double r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
+  const double a = 1 + k1 * r2 + k2 * r4 + k3 * r6;
+  const double xd = a * x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
+  const double yd = a * y + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
+  *px = Eigen::Vector2d(p_[kFx] * xd + p_[kCx], p_[kFy] * yd + p_[kCy]);
+  if (d_xn) {
+    const double da = k1 + 2 * k2 * r2 + 3 * k3 * r4;  // ∂a/∂r²
+    const double dxx = a + 2 * x * x * da + 2 * p1 * y + 6 * p2 * x;
+    const double dxy = 2 * x * y * da + 2 * p1 * x + 2 * p2 * y;
+    const double dyy = a + 2 * y * y * da + 6 * p1 * y + 2 * p2 * x;
+    *d_xn << p_[kFx] * dxx, p_[kFx] * dxy, p_[kFy] * dxy, p_[kFy] * dyy;
+  }
+  if (d_in) {
+    const double fx = p_[kFx], fy = p_[kFy];
+    d_in->setZero(2, 9);
+    d_in->col(kFx) << xd, 0;
+    d_in->col(kFy) << 0, yd;
+    d_in->col(kCx) << 1, 0;
+    d_in->col(kCy) << 0, 1;
+    d_in->col(kK1) << fx * x * r2, fy * y * r2;
+    d_in->col(kK2) << fx * x * r4, fy * y * r4;
+    d_in->col(kK3) << fx * x * r6, fy * y * r6;
+    d_in->col(kP1) << fx * 2 * x * y, fy * (r2 + 2 * y * y);
+    d_in->col(kP2) << fx * (r2 + 2 * x * x), fy * 2 * x * y;
+  }
+  return true;
+}
+
+Eigen::Vector2d Camera::AustralisCorrection(const Eigen::Vector2d& m, Eigen::Matrix2d* d_m) const {
+  const double x = m.x(), y = m.y();
+  const double K1 = p_[kAK1], K2 = p_[kAK2], K3 = p_[kAK3], P1 = p_[kAP1], P2 = p_[kAP2], B1 = p_[kB1], B2 = p_[kB2];
+  const double r2 = x * x + y * y, r4 = r2 * r2;
+  const double k = K1 * r2 + K2 * r4 + K3 * r4 * r2;
+  if (d_m) {
+    const double dk = K1 + 2 * K2 * r2 + 3 * K3 * r4;  // ∂k/∂r²
+    *d_m << k + 2 * x * x * dk + 6 * P1 * x + 2 * P2 * y + B1, 2 * x * y * dk + 2 * P1 * y + 2 * P2 * x + B2,
+        2 * x * y * dk + 2 * P1 * y + 2 * P2 * x, k + 2 * y * y * dk + 2 * P1 * x + 6 * P2 * y;
+  }
+  return {x * k + P1 * (r2 + 2 * x * x) + 2 * P2 * x * y + B1 * x + B2 * y,
+          y * k + 2 * P1 * x * y + P2 * (r2 + 2 * y * y)};
+}
+
+bool Camera::AustralisPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn,
+                            IntrinsicsJacobian* d_in) const {
+  const double c = p_[kC], s = p_[kPixelSize];
+  const Eigen::Vector2d ideal(c * xn.x(), -c * xn.y());
+  // Newton on F(m) = m + Δ(m) − ideal = 0, starting from the ideal point (Δ is small).
+  Eigen::Vector2d m = ideal;
+  Eigen::Matrix2d dF;
+  bool converged = false;
+  for (int it = 0; it < 30; ++it) {
+    Eigen::Matrix2d d_delta;
+    const Eigen::Vector2d F = m + AustralisCorrection(m, &d_delta) - ideal;
+    dF = Eigen::Matrix2d::Identity() + d_delta;
+    if (!(dF.determinant() > 0)) return false;  // the correction folds the image here
+    const Eigen::Vector2d step = dF.inverse() * F;
+    m -= step;
+    if (step.norm() < 1e-12 * (1 + c)) {
+      converged = true;
+      break;
+    }
+  }
+  if (!converged || !m.allFinite()) return false;
+  Eigen::Matrix2d d_delta;
+  AustralisCorrection(m, &d_delta);
+  dF = Eigen::Matrix2d::Identity() + d_delta;
+  const Eigen::Matrix2d dF_inv = dF.inverse();
+  const double half_w = 0.5 * (width_ - 1), half_h = 0.5 * (height_ - 1);
+  *px = Eigen::Vector2d((m.x() + p_[kXp]) / s + half_w, -(m.y() + p_[kYp]) / s + half_h);
+  // Pixel from measured mm: du = dx/s, dv = −dy/s.
+  const Eigen::Matrix2d pix_from_mm = (Eigen::Matrix2d() << 1 / s, 0, 0, -1 / s).finished();
+  if (d_xn) {
+    // Implicit function: dm = dF⁻¹ · d ideal, d ideal = diag(c, −c) dxn.
+    *d_xn = pix_from_mm * dF_inv * (Eigen::Matrix2d() << c, 0, 0, -c).finished();
+  }
+  if (d_in) {
+    // dm = dF⁻¹ (∂ideal/∂θ − ∂Δ/∂θ) dθ; the principal point shifts the measured point directly.
+    const double x = m.x(), y = m.y(), r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
+    Eigen::Matrix<double, 2, 10> rhs;
+    rhs.setZero();
+    rhs.col(kC) << xn.x(), -xn.y();
+    rhs.col(kAK1) << -x * r2, -y * r2;
+    rhs.col(kAK2) << -x * r4, -y * r4;
+    rhs.col(kAK3) << -x * r6, -y * r6;
+    rhs.col(kAP1) << -(r2 + 2 * x * x), -2 * x * y;
+    rhs.col(kAP2) << -2 * x * y, -(r2 + 2 * y * y);
+    rhs.col(kB1) << -x, 0;
+    rhs.col(kB2) << -y, 0;
+    Eigen::Matrix<double, 2, 10> dm = dF_inv * rhs;
+    dm.col(kXp) << 1, 0;
+    dm.col(kYp) << 0, 1;
+    *d_in = pix_from_mm * dm;
+  }
+  return true;
+}
+
+bool Camera::NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn) const {
+  if (model_ == CameraModel::kAustralis) {
+    const double s = p_[kPixelSize], c = p_[kC];
+    const Eigen::Vector2d m((px.x() - 0.5 * (width_ - 1)) * s - p_[kXp], -(px.y() - 0.5 * (height_ - 1)) * s - p_[kYp]);
+    const Eigen::Vector2d ideal = m + AustralisCorrection(m, nullptr);
+    *xn = Eigen::Vector2d(ideal.x() / c, -ideal.y() / c);
+    return xn->allFinite();
+  }
+  // Newton on D(x) = x_d in normalised distorted coordinates.
+  const Eigen::Vector2d xd((px.x() - p_[kCx]) / p_[kFx], (px.y() - p_[kCy]) / p_[kFy]);
+  const Eigen::Matrix2d f_inv = Eigen::Vector2d(1 / p_[kFx], 1 / p_[kFy]).asDiagonal();
+  Eigen::Vector2d x = xd;
+  for (int it = 0; it < 30; ++it) {
+    Eigen::Vector2d p;
+    Eigen::Matrix2d d;
+    OpenCvPixel(x, &p, &d, nullptr);
+    const Eigen::Matrix2d dn = f_inv * d;
+    if (!(dn.determinant() > 0)) return false;
+    const Eigen::Vector2d step = dn.inverse() * (f_inv * (p - px));
+    x -= step;
+    if (!x.allFinite()) return false;
+    if (step.norm() < 1e-14 * (1 + x.norm())) {
+      *xn = x;
+      return true;
+    }
+  }
+  return false;
+}
+
+// ---- conversion ----
+
+void CameraConversionOptions::Check() const {
+  PHOTOPOSE_CHECK(grid_x >= 5 && grid_y >= 5, "conversion grid must be at least 5x5");
+  PHOTOPOSE_CHECK(pixel_size_mm > 0 && std::isfinite(pixel_size_mm), "pixel_size_mm must be > 0");
+  PHOTOPOSE_CHECK(max_iterations > 0, "max_iterations must be > 0");
+}
+
+namespace {
+
+// The target model's parameters that reproduce the source's pinhole part exactly.
+std::vector<double> PinholeStart(const Camera& src, CameraModel to, double pixel_size_mm) {
+  const double half_w = 0.5 * (src.width() - 1), half_h = 0.5 * (src.height() - 1);
+  if (to == CameraModel::kAustralis) {
+    const double fx = src.param(kFx), fy = src.param(kFy), s = pixel_size_mm;
+    return {fy * s, (src.param(kCx) - half_w) * s, -(src.param(kCy) - half_h) * s, 0, 0, 0, 0, 0, fy / fx - 1, 0, s};
+  }
+  const double c = src.param(kC), s = src.param(kPixelSize), B1 = src.param(kB1);
+  return {c / ((1 + B1) * s), c / s, src.param(kXp) / s + half_w, -src.param(kYp) / s + half_h, 0, 0, 0, 0, 0};
+}
+
+}  // namespace
+
+CameraConversion ConvertCamera(const Camera& source, CameraModel to, const CameraConversionOptions& options) {
+  options.Check();
+  source.Check();
+  CameraConversion out;
+  if (source.model() == to) {
+    out.camera = source;
+    out.summary.exact = true;
+    return out;
+  }
+  // Samples: pixel and its ray through the source camera.
+  std::vector<Eigen::Vector2d> pixels, rays;
+  for (int j = 0; j < options.grid_y; ++j) {
+    for (int i = 0; i < options.grid_x; ++i) {
+      const Eigen::Vector2d px(i * (source.width() - 1.0) / (options.grid_x - 1), j * (source.height() - 1.0) / (options.grid_y - 1));
+      Eigen::Vector2d xn;
+      if (source.NormalizedFromPixel(px, &xn)) {
+        pixels.push_back(px);
+        rays.push_back(xn);
+      }
+    }
+  }
+  out.summary.n_samples = static_cast<int>(pixels.size());
+  PHOTOPOSE_CHECK(out.summary.n_samples >= 20, "camera cannot be converted: its undistortion fails over the image");
+
+  std::vector<double> params = PinholeStart(source, to, options.pixel_size_mm);
+  const int k = Camera::NumIntrinsics(to);
+  auto cost_of = [&](const Camera& cam, Eigen::MatrixXd* JtJ, Eigen::VectorXd* Jtr, double* max_px) {
+    double cost = 0, worst = 0;
+    if (JtJ) JtJ->setZero(k, k), Jtr->setZero(k);
+    for (size_t n = 0; n < rays.size(); ++n) {
+      Eigen::Vector2d p;
+      Camera::IntrinsicsJacobian J;
+      if (!cam.PixelFromNormalized(rays[n], &p, nullptr, JtJ ? &J : nullptr)) return HUGE_VAL;
+      const Eigen::Vector2d r = p - pixels[n];
+      cost += r.squaredNorm();
+      worst = std::max(worst, r.norm());
+      if (JtJ) {
+        JtJ->noalias() += J.transpose() * J;
+        Jtr->noalias() += J.transpose() * r;
+      }
+    }
+    if (max_px) *max_px = worst;
+    return cost;
+  };
+  // Levenberg–Marquardt with Jacobi scaling (the parameters differ by many orders of magnitude).
+  Camera cam(to, source.width(), source.height(), params);
+  double lambda = 1e-3;
+  Eigen::MatrixXd JtJ;
+  Eigen::VectorXd Jtr;
+  double cost = cost_of(cam, &JtJ, &Jtr, nullptr);
+  int it = 0;
+  bool done = false;
+  for (; it < options.max_iterations && !done && cost > 1e-24 * rays.size(); ++it) {
+    const Eigen::VectorXd scale = JtJ.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
+    const Eigen::MatrixXd A = scale.asDiagonal() * JtJ * scale.asDiagonal();
+    bool improved = false;
+    for (int attempt = 0; attempt < 12 && !improved; ++attempt) {
+      Eigen::MatrixXd Ad = A;
+      Ad.diagonal().array() += lambda;
+      const Eigen::VectorXd step = scale.asDiagonal() * Ad.ldlt().solve(scale.asDiagonal() * Jtr);
+      std::vector<double> trial = params;
+      for (int i = 0; i < k; ++i) trial[i] -= step[i];
+      try {
+        Camera trial_cam(to, source.width(), source.height(), trial);
+        const double trial_cost = cost_of(trial_cam, nullptr, nullptr, nullptr);
+        if (trial_cost < cost) {
+          done = cost - trial_cost < 1e-12 * cost;
+          params = trial, cam = trial_cam, cost = trial_cost, improved = true;
+          lambda = std::max(lambda * 0.2, 1e-12);
+        }
+      } catch (const std::invalid_argument&) {
+        // A trial outside the model's domain (e.g. c <= 0): treat as a failed step.
+      }
+      if (!improved) lambda *= 10;
+    }
+    if (!improved) break;
+    cost_of(cam, &JtJ, &Jtr, nullptr);
+  }
+  out.summary.iterations = it;
+  out.camera = cam;
+  out.rms_px = std::sqrt(cost_of(cam, nullptr, nullptr, &out.max_px) / rays.size());
+  out.summary.exact = out.rms_px < 1e-6;
+  return out;
+}
+
+}  // namespace photopose

@@ -1,0 +1,119 @@
+#pragma once
+// Camera models of SPEC.md §2. Points are given in the camera frame P (OpenCV's: x right,
+// y down, z forward); pixels have x right, y down and the centre of the top-left pixel at
+// (0, 0). Both models map a point of P to a pixel; see docs/camera-models.md.
+//
+// "opencv": with x = X/Z, y = Y/Z, r² = x² + y², a = 1 + k1 r² + k2 r⁴ + k3 r⁶,
+//   x_d = a x + 2 p1 x y + p2 (r² + 2x²),   y_d = a y + p1 (r² + 2y²) + 2 p2 x y,
+//   u = fx x_d + cx,   v = fy y_d + cy.
+//
+// "australis" (Brown/Fraser as in Australis): image coordinates (x, y) in mm with the origin
+// at the image centre, x right, y up:  x = (u − (W−1)/2)·s,  y = −(v − (H−1)/2)·s  (s =
+// pixel_size_mm). With x̄ = x − xp, ȳ = y − yp, r² = x̄² + ȳ², k = K1 r² + K2 r⁴ + K3 r⁶, the
+// corrections are functions of the MEASURED coordinates,
+//   Δx = x̄ k + P1 (r² + 2x̄²) + 2 P2 x̄ ȳ + B1 x̄ + B2 ȳ,
+//   Δy = ȳ k + 2 P1 x̄ ȳ + P2 (r² + 2ȳ²),
+// and are ADDED to them to give the ideal (collinear) image point:
+//   x̄ + Δx = c X/Z,   ȳ + Δy = −c Y/Z
+// (the photogrammetric camera frame is (X, −Y, −Z) of P). So undistortion is closed-form
+// and projection solves the equation above by Newton's method.
+
+#include <Eigen/Core>
+#include <Eigen/LU>
+
+#include <array>
+#include <string>
+#include <vector>
+
+namespace photopose {
+
+enum class CameraModel { kOpenCv, kAustralis };
+
+const char* CameraModelName(CameraModel model);
+// Throws std::invalid_argument for a name other than "opencv" or "australis".
+CameraModel CameraModelFromName(const std::string& name);
+
+class Camera {
+ public:
+  static constexpr int kMaxParams = 11;
+  using Params = std::array<double, kMaxParams>;
+  using IntrinsicsJacobian = Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxParams>;
+
+  Camera() = default;
+  // params in the order of ParameterNames(model); throws std::invalid_argument (Check()).
+  Camera(CameraModel model, int width, int height, const std::vector<double>& params);
+
+  // opencv: fx fy cx cy k1 k2 p1 p2 k3. australis: c xp yp K1 K2 K3 P1 P2 B1 B2 pixel_size_mm.
+  static const std::vector<std::string>& ParameterNames(CameraModel model);
+  // How many leading parameters are intrinsics that a fit may adjust (all but pixel_size_mm).
+  static int NumIntrinsics(CameraModel model) { return model == CameraModel::kOpenCv ? 9 : 10; }
+
+  // Finite values, width and height > 0, focal length / principal distance and pixel size > 0.
+  void Check() const;
+
+  CameraModel model() const { return model_; }
+  int width() const { return width_; }
+  int height() const { return height_; }
+  int num_params() const { return static_cast<int>(ParameterNames(model_).size()); }
+  int num_intrinsics() const { return NumIntrinsics(model_); }
+  std::vector<double> params() const { return {p_.begin(), p_.begin() + num_params()}; }
+  double param(int i) const { return p_[i]; }
+  // Mean focal length in pixels (for thresholds expressed in pixels).
+  double FocalPx() const;
+
+  // Pixel of a point in P. False (and *px untouched) if Z <= 0 or the australis Newton
+  // iteration does not converge. Optional analytic Jacobians: w.r.t. the point (2×3) and
+  // w.r.t. the first num_intrinsics() parameters (2×k).
+  bool Project(const Eigen::Vector3d& point_P, Eigen::Vector2d* px, Eigen::Matrix<double, 2, 3>* d_point = nullptr,
+               IntrinsicsJacobian* d_intrinsics = nullptr) const;
+
+  // The same from normalised coordinates (X/Z, Y/Z) of P.
+  bool PixelFromNormalized(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn = nullptr,
+                           IntrinsicsJacobian* d_intrinsics = nullptr) const;
+
+  // Undistortion: normalised coordinates of the ray through a pixel. opencv iterates Newton's
+  // method to 1e-14 (normalised units) and returns false if that is not reached in 30 steps
+  // or the distortion folds there (Jacobian determinant <= 0); australis is closed-form.
+  bool NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn) const;
+
+ private:
+  bool OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const;
+  bool AustralisPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const;
+  // Australis corrections Δ at measured (x̄, ȳ) and their 2×2 Jacobian w.r.t. (x̄, ȳ).
+  Eigen::Vector2d AustralisCorrection(const Eigen::Vector2d& m, Eigen::Matrix2d* d_m) const;
+
+  CameraModel model_ = CameraModel::kOpenCv;
+  int width_ = 0, height_ = 0;
+  Params p_{};
+};
+
+// ---- conversion between models ----
+
+struct CameraConversionOptions {
+  int grid_x = 49;             // fit samples across the image (dense grid, corners included)
+  int grid_y = 41;
+  double pixel_size_mm = 0.00345;  // used when converting opencv -> australis (sets the mm scale only)
+  int max_iterations = 100;
+  void Check() const;
+};
+
+struct CameraConversionSummary {
+  int n_samples = 0;
+  int iterations = 0;
+  bool exact = false;  // rms below 1e-6 px: the target model represents the source exactly
+};
+
+struct CameraConversion {
+  Camera camera;
+  double rms_px = 0;   // over the grid: |target(ray) − source pixel|
+  double max_px = 0;
+  CameraConversionSummary summary;
+};
+
+// Fits `to` to `source` by least squares over a grid of pixels: each pixel's ray (source
+// undistortion) must project back to that pixel through the fitted camera. Starts from the
+// exact pinhole relations (fx = c/((1+B1)s), fy = c/s, principal point) and reports the
+// remaining residual. Same model: a copy with zero residual.
+CameraConversion ConvertCamera(const Camera& source, CameraModel to, const CameraConversionOptions& options = {});
+
+}  // namespace photopose

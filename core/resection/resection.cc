@@ -1,0 +1,698 @@
+#include "resection/resection.h"
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+#include <unordered_map>
+
+#include "common/check.h"
+#include "common/units.h"
+#include "geometry/rotation.h"
+
+namespace photopose {
+
+void ResectionOptions::Check() const {
+  PHOTOPOSE_CHECK(min_points >= 4, "min_points must be >= 4, got ", min_points);
+  PHOTOPOSE_CHECK(max_rms_px > 0, "max_rms_px must be > 0");
+  PHOTOPOSE_CHECK(outlier_threshold_px > 0, "outlier_threshold_px must be > 0");
+  PHOTOPOSE_CHECK(min_inlier_fraction > 0 && min_inlier_fraction <= 1, "min_inlier_fraction must be in (0, 1]");
+  PHOTOPOSE_CHECK(ransac_max_iterations >= 1, "ransac_max_iterations must be >= 1");
+  PHOTOPOSE_CHECK(ransac_confidence > 0 && ransac_confidence < 1, "ransac_confidence must be in (0, 1)");
+  PHOTOPOSE_CHECK(plain_gate_px > 0, "plain_gate_px must be > 0");
+  PHOTOPOSE_CHECK(plain_ambiguity_ratio >= 1, "plain_ambiguity_ratio must be >= 1");
+  PHOTOPOSE_CHECK(ambiguity_rms_ratio >= 1, "ambiguity_rms_ratio must be >= 1");
+  PHOTOPOSE_CHECK(max_condition > 1, "max_condition must be > 1");
+  PHOTOPOSE_CHECK(min_line_ratio >= 0 && min_line_ratio < 1, "min_line_ratio must be in [0, 1)");
+  PHOTOPOSE_CHECK(min_coverage >= 0 && min_coverage < 1, "min_coverage must be in [0, 1)");
+  PHOTOPOSE_CHECK(max_sigma_mm > 0 && max_sigma_deg > 0, "max_sigma_mm and max_sigma_deg must be > 0");
+  PHOTOPOSE_CHECK(min_sigma_px >= 0, "min_sigma_px must be >= 0");
+  PHOTOPOSE_CHECK(max_iterations >= 1, "max_iterations must be >= 1");
+}
+
+namespace {
+
+using Matrix26 = Eigen::Matrix<double, 2, 6>;
+using Normalized = Eigen::Matrix<double, Eigen::Dynamic, 2>;
+
+Eigen::Matrix3d Skew(const Eigen::Vector3d& v) {
+  Eigen::Matrix3d s;
+  s << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
+  return s;
+}
+
+// Σ|r|² of the collinearity residuals at W_from_P = (R, C), with the normal equations when
+// asked. False if a point is not in front of the camera (or does not project).
+bool Evaluate(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Eigen::Matrix3d& R,
+              const Eigen::Vector3d& C, double* cost, Matrix6d* JtJ, Vector6d* Jtr) {
+  double sum = 0;
+  if (JtJ) JtJ->setZero(), Jtr->setZero();
+  Eigen::Vector2d p;
+  Matrix26 J;
+  for (Eigen::Index i = 0; i < world.rows(); ++i) {
+    if (!ProjectWorldPoint(camera, world.row(i).transpose(), R, C, &p, JtJ ? &J : nullptr)) return false;
+    const Eigen::Vector2d r = p - image_px.row(i).transpose();
+    sum += r.squaredNorm();
+    if (JtJ) {
+      JtJ->noalias() += J.transpose() * J;
+      Jtr->noalias() += J.transpose() * r;
+    }
+  }
+  *cost = sum;
+  return true;
+}
+
+// Rows of `m` listed in `idx`.
+template <typename M>
+M Rows(const M& m, const std::vector<int>& idx) {
+  M out(idx.size(), m.cols());
+  for (size_t k = 0; k < idx.size(); ++k) out.row(k) = m.row(idx[k]);
+  return out;
+}
+
+// Homography H (3×3) with q ~ H·[p; 1] from ≥ 4 point pairs, normalised DLT.
+bool Homography(const Eigen::Matrix<double, Eigen::Dynamic, 2>& p, const Normalized& q, Eigen::Matrix3d* H) {
+  const Eigen::Index n = p.rows();
+  auto normalizer = [](const Eigen::Matrix<double, Eigen::Dynamic, 2>& x) {
+    const Eigen::RowVector2d mean = x.colwise().mean();
+    const double spread = std::sqrt((x.rowwise() - mean).rowwise().squaredNorm().mean() / 2);
+    Eigen::Matrix3d T = Eigen::Matrix3d::Identity();
+    if (!(spread > 0)) return T;
+    T(0, 0) = T(1, 1) = 1 / spread;
+    T(0, 2) = -mean.x() / spread;
+    T(1, 2) = -mean.y() / spread;
+    return T;
+  };
+  const Eigen::Matrix3d Tp = normalizer(p), Tq = normalizer(q);
+  Eigen::Matrix<double, 9, 9> AtA = Eigen::Matrix<double, 9, 9>::Zero();
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const Eigen::Vector3d a = Tp * Eigen::Vector3d(p(i, 0), p(i, 1), 1);
+    const Eigen::Vector3d b = Tq * Eigen::Vector3d(q(i, 0), q(i, 1), 1);
+    Eigen::Matrix<double, 9, 1> r1, r2;
+    r1 << a, Eigen::Vector3d::Zero(), -b.x() * a;
+    r2 << Eigen::Vector3d::Zero(), a, -b.y() * a;
+    AtA.noalias() += r1 * r1.transpose() + r2 * r2.transpose();
+  }
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> eig(AtA);
+  if (eig.info() != Eigen::Success) return false;
+  // A unique null vector: the second smallest eigenvalue must stand clear of the smallest.
+  if (!(eig.eigenvalues()[1] > 1e-10 * eig.eigenvalues()[8])) return false;
+  const Eigen::Matrix<double, 9, 1> h = eig.eigenvectors().col(0);
+  Eigen::Matrix3d Hn;
+  Hn << h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8];
+  *H = Tq.inverse() * Hn * Tp;
+  return H->allFinite();
+}
+
+// Translation that best fits normalised observations q of points X_P' = R·X (without t):
+// (X' + t)_{x,y} − q·(X' + t)_z = 0, linear in t.
+Eigen::Vector3d FitTranslation(const Eigen::Matrix3d& R, const Eigen::Matrix<double, Eigen::Dynamic, 3>& X, const Normalized& q) {
+  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d b = Eigen::Vector3d::Zero();
+  for (Eigen::Index i = 0; i < X.rows(); ++i) {
+    const Eigen::Vector3d x = R * X.row(i).transpose();
+    Eigen::Matrix<double, 2, 3> M;
+    M << 1, 0, -q(i, 0), 0, 1, -q(i, 1);
+    const Eigen::Vector2d rhs(-(x.x() - q(i, 0) * x.z()), -(x.y() - q(i, 1) * x.z()));
+    A.noalias() += M.transpose() * M;
+    b.noalias() += M.transpose() * rhs;
+  }
+  return A.ldlt().solve(b);
+}
+
+// Plane frame of points: origin at the centroid, z along the normal (smallest spread).
+struct PlaneFrame {
+  Eigen::Vector3d origin;
+  Eigen::Matrix3d axes;  // columns: in-plane x, in-plane y, normal (det +1)
+  Eigen::Vector3d spread;  // σ along the axes, descending
+};
+
+PlaneFrame FitPlane(const FieldPoints& X) {
+  PlaneFrame f;
+  f.origin = X.colwise().mean().transpose();
+  const Eigen::Matrix<double, Eigen::Dynamic, 3> c = X.rowwise() - f.origin.transpose();
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(c.transpose() * c / std::max<Eigen::Index>(1, X.rows()));
+  // Eigenvalues ascending: columns 2, 1 are the in-plane axes, 0 the normal.
+  f.axes.col(0) = eig.eigenvectors().col(2);
+  f.axes.col(1) = eig.eigenvectors().col(1);
+  f.axes.col(2) = f.axes.col(0).cross(f.axes.col(1));
+  const Eigen::Vector3d ev = eig.eigenvalues().cwiseMax(0);
+  f.spread = Eigen::Vector3d(std::sqrt(ev[2]), std::sqrt(ev[1]), std::sqrt(ev[0]));
+  return f;
+}
+
+// The two IPPE rotations (Collins & Bartoli 2014) from the Jacobian J of the homography at a
+// plane point whose image is v = (p, q): R = R_v · [r̃₁ r̃₂ r̃₁×r̃₂] with the 2×2 block of
+// A = B⁻¹J / γ completed to unit columns by ±b.
+bool IppeRotations(const Eigen::Matrix2d& J, const Eigen::Vector2d& v, Eigen::Matrix3d* R1, Eigen::Matrix3d* R2) {
+  const Eigen::Vector3d s = Eigen::Vector3d(v.x(), v.y(), 1).normalized();
+  // R_v: a rotation taking the z axis to s.
+  Eigen::Matrix3d Rv = Eigen::Quaterniond::FromTwoVectors(Eigen::Vector3d::UnitZ(), s).toRotationMatrix();
+  Eigen::Matrix2d B;
+  B << Rv(0, 0) - v.x() * Rv(2, 0), Rv(0, 1) - v.x() * Rv(2, 1), Rv(1, 0) - v.y() * Rv(2, 0), Rv(1, 1) - v.y() * Rv(2, 1);
+  if (!(std::abs(B.determinant()) > 1e-300)) return false;
+  const Eigen::Matrix2d A = B.inverse() * J;
+  const Eigen::Matrix2d AtA = A * A.transpose();
+  const double gamma2 = 0.5 * (AtA(0, 0) + AtA(1, 1) +
+                               std::sqrt((AtA(0, 0) - AtA(1, 1)) * (AtA(0, 0) - AtA(1, 1)) + 4 * AtA(0, 1) * AtA(0, 1)));
+  if (!(gamma2 > 1e-30)) return false;
+  const Eigen::Matrix2d Rt = A / std::sqrt(gamma2);
+  const double b0 = std::sqrt(std::max(0.0, 1 - Rt(0, 0) * Rt(0, 0) - Rt(1, 0) * Rt(1, 0)));
+  double b1 = std::sqrt(std::max(0.0, 1 - Rt(0, 1) * Rt(0, 1) - Rt(1, 1) * Rt(1, 1)));
+  if (-Rt(0, 0) * Rt(0, 1) - Rt(1, 0) * Rt(1, 1) < 0) b1 = -b1;
+  for (int sign : {1, -1}) {
+    const Eigen::Vector3d c0(Rt(0, 0), Rt(1, 0), sign * b0), c1(Rt(0, 1), Rt(1, 1), sign * b1);
+    Eigen::Matrix3d M;
+    M << c0, c1, c0.cross(c1);
+    *(sign > 0 ? R1 : R2) = NearestRotation(Rv * M);
+  }
+  return true;
+}
+
+// Pose from a 3D DLT (≥ 6 points, not coplanar), normalised coordinates.
+bool DltPose(const FieldPoints& X, const Normalized& q, Pose* world_from_camera) {
+  const Eigen::Index n = X.rows();
+  if (n < 6) return false;
+  const Eigen::Vector3d mean = X.colwise().mean().transpose();
+  const double spread = std::sqrt((X.rowwise() - mean.transpose()).rowwise().squaredNorm().mean() / 3);
+  if (!(spread > 0)) return false;
+  Eigen::Matrix<double, 12, 12> AtA = Eigen::Matrix<double, 12, 12>::Zero();
+  for (Eigen::Index i = 0; i < n; ++i) {
+    Eigen::Vector4d a;
+    a << (X.row(i).transpose() - mean) / spread, 1;
+    Eigen::Matrix<double, 12, 1> r1, r2;
+    r1 << a, Eigen::Vector4d::Zero(), -q(i, 0) * a;
+    r2 << Eigen::Vector4d::Zero(), a, -q(i, 1) * a;
+    AtA.noalias() += r1 * r1.transpose() + r2 * r2.transpose();
+  }
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 12, 12>> eig(AtA);
+  if (eig.info() != Eigen::Success || !(eig.eigenvalues()[1] > 1e-10 * eig.eigenvalues()[11])) return false;
+  const Eigen::Matrix<double, 12, 1> h = eig.eigenvectors().col(0);
+  Eigen::Matrix<double, 3, 4> P;
+  P << h.segment<4>(0).transpose(), h.segment<4>(4).transpose(), h.segment<4>(8).transpose();
+  // Undo the normalisation X̃ = (X − mean)/spread:  P_W = [M/spread | p₄ − M·mean/spread].
+  Eigen::Matrix3d M = P.leftCols<3>() / spread;
+  Eigen::Vector3d p4 = P.col(3) - M * mean;
+  if (M.determinant() < 0) M = -M, p4 = -p4;
+  const double scale = std::cbrt(M.determinant());
+  if (!(scale > 0)) return false;
+  const Eigen::Matrix3d R_PW = NearestRotation(M / scale);
+  const Eigen::Vector3d t_PW = p4 / scale;
+  *world_from_camera = Pose(R_PW, t_PW).Inverse();
+  return world_from_camera->t.allFinite();
+}
+
+// Per-point squared residuals (px²) at a pose; +inf for points that do not project.
+void SquaredResiduals(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& W_from_P,
+                      Eigen::VectorXd* r2) {
+  const Eigen::Matrix3d Rt = W_from_P.R.transpose();
+  r2->resize(world.rows());
+  for (Eigen::Index i = 0; i < world.rows(); ++i) {
+    Eigen::Vector2d p;
+    (*r2)[i] = camera.Project(Rt * (world.row(i).transpose() - W_from_P.t), &p)
+                   ? (p - image_px.row(i).transpose()).squaredNorm()
+                   : HUGE_VAL;
+  }
+}
+
+// The covariance of (x, y, z, ω, φ, κ) from the normal matrix in (C, δθ_W):
+// δθ_W = A·d(ω, φ, κ) with A = [e_x, Rx(ω)e_y, Rx(ω)Ry(φ)e_z].
+Matrix6d OpkCovariance(const Matrix6d& cov_C_theta, const Eigen::Matrix3d& R) {
+  const Eigen::Vector3d opk = OpkFromRotation(R);
+  const Eigen::Matrix3d Rx = Eigen::AngleAxisd(opk[0], Eigen::Vector3d::UnitX()).toRotationMatrix();
+  const Eigen::Matrix3d Ry = Eigen::AngleAxisd(opk[1], Eigen::Vector3d::UnitY()).toRotationMatrix();
+  Eigen::Matrix3d A;
+  A << Eigen::Vector3d::UnitX(), Rx * Eigen::Vector3d::UnitY(), Rx * Ry * Eigen::Vector3d::UnitZ();
+  Matrix6d T = Matrix6d::Identity();
+  T.bottomRightCorner<3, 3>() = A.inverse();
+  return T * cov_C_theta * T.transpose();
+}
+
+double RotationAngle(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
+  return RotationVectorFromRotation(a.transpose() * b).norm();
+}
+
+struct Correspondences {
+  std::vector<int> detection;  // index into the detections
+  std::vector<int> field;      // index into the field
+  std::vector<bool> plain;     // added by projection (not by code ID)
+};
+
+}  // namespace
+
+// ---- Levenberg–Marquardt ----
+
+bool ProjectWorldPoint(const Camera& camera, const Eigen::Vector3d& X_W, const Eigen::Matrix3d& R, const Eigen::Vector3d& C,
+                       Eigen::Vector2d* px, Eigen::Matrix<double, 2, 6>* d_pose) {
+  const Eigen::Vector3d d = X_W - C;
+  Eigen::Matrix<double, 2, 3> dp;
+  if (!camera.Project(R.transpose() * d, px, d_pose ? &dp : nullptr)) return false;
+  if (d_pose) {
+    // X_P = Rᵀ(X_W − C):  ∂X_P/∂C = −Rᵀ,  ∂X_P/∂δθ = Rᵀ[d]×.
+    const Eigen::Matrix<double, 2, 3> G = dp * R.transpose();
+    d_pose->leftCols<3>() = -G;
+    d_pose->rightCols<3>() = G * Skew(d);
+  }
+  return true;
+}
+
+RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
+                        int max_iterations) {
+  RefineResult out;
+  out.world_from_camera = start;
+  Eigen::Matrix3d R = start.R;
+  Eigen::Vector3d C = start.t;
+  double cost;
+  Matrix6d JtJ;
+  Vector6d Jtr;
+  if (!Evaluate(camera, world, image_px, R, C, &cost, &JtJ, &Jtr)) {
+    out.in_front = false;
+    out.cost = HUGE_VAL;
+    return out;
+  }
+  double lambda = 1e-4;
+  const double scale = std::max(1.0, (world.colwise().mean().transpose() - C).norm());
+  for (int it = 0; it < max_iterations && !out.converged; ++it) {
+    out.iterations = it + 1;
+    bool accepted = false;
+    while (!accepted) {
+      Matrix6d A = JtJ;
+      A.diagonal() += lambda * JtJ.diagonal().cwiseMax(1e-12);
+      const Vector6d step = -A.ldlt().solve(Jtr);
+      if (!step.allFinite()) break;
+      const Eigen::Vector3d C_try = C + step.head<3>();
+      const Eigen::Matrix3d R_try = RotationFromRotationVector(step.tail<3>()) * R;
+      double cost_try;
+      Matrix6d JtJ_try;
+      Vector6d Jtr_try;
+      if (Evaluate(camera, world, image_px, R_try, C_try, &cost_try, &JtJ_try, &Jtr_try) && cost_try <= cost) {
+        const bool small_step = step.head<3>().norm() < 1e-10 * scale && step.tail<3>().norm() < 1e-12;
+        const bool small_gain = cost - cost_try <= 1e-14 * cost;
+        R = R_try, C = C_try, cost = cost_try, JtJ = JtJ_try, Jtr = Jtr_try;
+        lambda = std::max(lambda / 10, 1e-12);
+        accepted = true;
+        out.converged = small_step || small_gain || cost < 1e-30;
+      } else {
+        lambda *= 10;
+        if (lambda > 1e12) break;
+      }
+    }
+    if (!accepted) {
+      // No decrease possible from here: a minimum to numerical precision if the gradient vanishes.
+      out.converged = Jtr.norm() <= 1e-9 * std::max(1.0, std::sqrt(cost)) * std::sqrt(JtJ.diagonal().maxCoeff());
+      break;
+    }
+  }
+  out.world_from_camera = Pose(R, C);
+  out.cost = cost;
+  out.normal = JtJ;
+  return out;
+}
+
+// ---- initial values ----
+
+std::vector<Pose> PlanarPoses(const FieldPoints& world, const Eigen::Matrix<double, Eigen::Dynamic, 2>& q) {
+  std::vector<Pose> poses;
+  if (world.rows() < 4) return poses;
+  const PlaneFrame plane = FitPlane(world);
+  const Eigen::Matrix<double, Eigen::Dynamic, 3> local =
+      (world.rowwise() - plane.origin.transpose()) * plane.axes;  // plane coordinates
+  Eigen::Matrix<double, Eigen::Dynamic, 2> xy = local.leftCols<2>();
+  Eigen::Matrix3d H;
+  if (!Homography(xy, q, &H)) return poses;
+  // Image of the plane origin and the homography's Jacobian there.
+  if (!(std::abs(H(2, 2)) > 1e-300)) return poses;
+  const Eigen::Vector2d v(H(0, 2) / H(2, 2), H(1, 2) / H(2, 2));
+  Eigen::Matrix2d J;
+  J << H(0, 0) - H(2, 0) * v.x(), H(0, 1) - H(2, 1) * v.x(), H(1, 0) - H(2, 0) * v.y(), H(1, 1) - H(2, 1) * v.y();
+  J /= H(2, 2);
+  Eigen::Matrix3d R1, R2;
+  if (!IppeRotations(J, v, &R1, &R2)) return poses;
+  Eigen::Matrix<double, Eigen::Dynamic, 3> flat = local;
+  flat.col(2).setZero();
+  for (const Eigen::Matrix3d& R_P_plane : {R1, R2}) {
+    const Eigen::Vector3d t = FitTranslation(R_P_plane, flat, q);
+    // X_P = R (Eᵀ(X_W − o)) + t.
+    const Eigen::Matrix3d R_PW = R_P_plane * plane.axes.transpose();
+    const Pose camera_from_world(R_PW, t - R_PW * plane.origin);
+    if (camera_from_world.t.allFinite()) poses.push_back(camera_from_world.Inverse());
+  }
+  return poses;
+}
+
+// ---- the solver ----
+
+namespace {
+
+struct Solver {
+  const Camera& camera;
+  const ResectionOptions& opt;
+  FieldPoints world;   // matched field points
+  ImagePoints px;      // their detections
+  Normalized xn;       // undistorted detections
+  std::vector<int64_t> ids;
+  bool planar_minimal = true;  // IPPE-4 samples (near-planar) or DLT-6
+
+  // MSAC score of a pose over all matches; inliers listed.
+  double Score(const Pose& pose, std::vector<int>* inliers) const {
+    Eigen::VectorXd r2;
+    SquaredResiduals(camera, world, px, pose, &r2);
+    const double t2 = opt.outlier_threshold_px * opt.outlier_threshold_px;
+    double score = 0;
+    inliers->clear();
+    for (Eigen::Index i = 0; i < r2.size(); ++i) {
+      if (r2[i] < t2) inliers->push_back(static_cast<int>(i));
+      score += std::min(r2[i], t2);
+    }
+    return score;
+  }
+
+  // Poses from a sample, each polished on the sample by a few Gauss–Newton steps.
+  std::vector<Pose> Hypotheses(const std::vector<int>& sample) const {
+    const FieldPoints w = Rows(world, sample);
+    const ImagePoints p = Rows(px, sample);
+    const Normalized q = Rows(xn, sample);
+    std::vector<Pose> starts;
+    if (planar_minimal) {
+      starts = PlanarPoses(w, q);
+    } else {
+      Pose pose;
+      if (DltPose(w, q, &pose)) starts.push_back(pose);
+    }
+    std::vector<Pose> out;
+    for (const Pose& s : starts) {
+      const RefineResult r = RefinePose(camera, w, p, s, 6);
+      if (r.in_front && std::isfinite(r.cost)) out.push_back(r.world_from_camera);
+    }
+    return out;
+  }
+
+  // RANSAC over minimal samples with adaptive termination; the best pose and its inliers.
+  bool Ransac(Pose* best_pose, std::vector<int>* best_inliers, int* iterations) const {
+    const int n = static_cast<int>(world.rows());
+    const int s = planar_minimal ? 4 : 6;
+    if (n < s) return false;
+    std::mt19937 rng(opt.ransac_seed);
+    double best_score = HUGE_VAL;
+    int needed = opt.ransac_max_iterations;
+    std::vector<int> sample(s), inliers;
+    int it = 0;
+    for (; it < std::min(needed, opt.ransac_max_iterations); ++it) {
+      for (int k = 0; k < s; ++k) {  // distinct indices
+        int j;
+        do {
+          j = std::uniform_int_distribution<int>(0, n - 1)(rng);
+        } while (std::find(sample.begin(), sample.begin() + k, j) != sample.begin() + k);
+        sample[k] = j;
+      }
+      for (const Pose& pose : Hypotheses(sample)) {
+        const double score = Score(pose, &inliers);
+        if (score < best_score && static_cast<int>(inliers.size()) >= s) {
+          best_score = score, *best_pose = pose, *best_inliers = inliers;
+          const double w = static_cast<double>(inliers.size()) / n;
+          const double miss = 1 - std::pow(w, s);
+          needed = miss <= 1e-12 ? 1 : static_cast<int>(std::ceil(std::log(1 - opt.ransac_confidence) / std::log(miss)));
+        }
+      }
+    }
+    *iterations = it;
+    return std::isfinite(best_score);
+  }
+
+  // Alternates LM on the inliers with re-classifying every match at the threshold, until the
+  // inlier set is stable. Returns the last refinement.
+  RefineResult Consolidate(const Pose& start, std::vector<int>* inliers, int* lm_iterations) const {
+    RefineResult r;
+    r.world_from_camera = start;
+    for (int round = 0; round < 6; ++round) {
+      if (static_cast<int>(inliers->size()) < 4) break;
+      r = RefinePose(camera, Rows(world, *inliers), Rows(px, *inliers), r.world_from_camera, opt.max_iterations);
+      *lm_iterations += r.iterations;
+      if (!r.in_front) break;
+      std::vector<int> next;
+      Score(r.world_from_camera, &next);
+      if (next == *inliers) break;
+      *inliers = std::move(next);
+    }
+    return r;
+  }
+};
+
+}  // namespace
+
+ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& ids,
+                       const Eigen::Ref<const ImagePoints>& image_px, const Camera& camera,
+                       const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dynamic, 1>>& field_ids,
+                       const Eigen::Ref<const FieldPoints>& field_xyz, const std::optional<Pose>& prior,
+                       const ResectionOptions& opt) {
+  opt.Check();
+  camera.Check();
+  PHOTOPOSE_CHECK(ids.size() == image_px.rows(), "ids and image points differ in length: ", ids.size(), " vs ",
+                  image_px.rows());
+  PHOTOPOSE_CHECK(field_ids.size() == field_xyz.rows(), "field ids and points differ in length");
+  PHOTOPOSE_CHECK(image_px.allFinite() && field_xyz.allFinite(), "image or field points are not finite");
+  ResectionResult res;
+  ResectionSummary& sum = res.summary;
+
+  std::unordered_map<int64_t, int> field_index;
+  for (Eigen::Index i = 0; i < field_ids.size(); ++i) {
+    PHOTOPOSE_CHECK(field_index.emplace(field_ids[i], static_cast<int>(i)).second, "duplicate field id ", field_ids[i]);
+  }
+  // Correspondences by code ID; an ID seen twice in the image is not trusted at all.
+  std::unordered_map<int64_t, int> seen;
+  for (Eigen::Index i = 0; i < ids.size(); ++i) {
+    if (ids[i] >= 0) ++seen[ids[i]];
+  }
+  Correspondences corr;
+  std::vector<bool> field_used(field_ids.size(), false);
+  for (Eigen::Index i = 0; i < ids.size(); ++i) {
+    if (ids[i] < 0) continue;
+    auto f = field_index.find(ids[i]);
+    if (f == field_index.end()) {
+      ++sum.n_unknown_ids;
+    } else if (seen[ids[i]] > 1) {
+      if (std::find(sum.duplicate_ids.begin(), sum.duplicate_ids.end(), ids[i]) == sum.duplicate_ids.end())
+        sum.duplicate_ids.push_back(ids[i]);
+    } else {
+      corr.detection.push_back(static_cast<int>(i));
+      corr.field.push_back(f->second);
+      corr.plain.push_back(false);
+      field_used[f->second] = true;
+    }
+  }
+  sum.n_id_matches = static_cast<int>(corr.detection.size());
+
+  auto refuse = [&](std::string reason) {
+    res.ok = false;
+    res.reason = std::move(reason);
+    return res;
+  };
+
+  auto build = [&](Solver* s) {
+    const int n = static_cast<int>(corr.detection.size());
+    s->world.resize(n, 3);
+    s->px.resize(n, 2);
+    s->xn.resize(n, 2);
+    s->ids.resize(n);
+    for (int k = 0; k < n; ++k) {
+      s->world.row(k) = field_xyz.row(corr.field[k]);
+      s->px.row(k) = image_px.row(corr.detection[k]);
+      s->ids[k] = field_ids[corr.field[k]];
+      Eigen::Vector2d q;
+      if (!camera.NormalizedFromPixel(image_px.row(corr.detection[k]).transpose(), &q)) q.setConstant(NAN);
+      s->xn.row(k) = q.transpose();
+    }
+  };
+
+  Solver solver{camera, opt, {}, {}, {}, {}};
+  build(&solver);
+  if (sum.n_id_matches < opt.min_points)
+    return refuse(internal::Concat("too few targets: ", sum.n_id_matches, " detected code(s) in the field, need ",
+                                   opt.min_points));
+  const PlaneFrame plane = FitPlane(solver.world);
+  solver.planar_minimal = plane.spread[2] < 0.1 * plane.spread[0];
+
+  // A first pose and its inliers: from the prior if it leads to a consistent solution,
+  // otherwise by RANSAC.
+  std::vector<int> inliers;
+  RefineResult refined;
+  auto consistent = [&](const RefineResult& r, const std::vector<int>& in) {
+    return r.in_front && r.converged && static_cast<int>(in.size()) >= opt.min_points &&
+           in.size() >= opt.min_inlier_fraction * sum.n_id_matches;
+  };
+  bool have = false;
+  if (prior) {
+    inliers.resize(sum.n_id_matches);
+    for (int k = 0; k < sum.n_id_matches; ++k) inliers[k] = k;
+    refined = solver.Consolidate(*prior, &inliers, &sum.lm_iterations);
+    have = consistent(refined, inliers);
+    if (have) sum.init = "prior";
+  }
+  if (!have) {
+    Pose start;
+    for (Eigen::Index k = 0; k < solver.xn.rows(); ++k)
+      if (!solver.xn.row(k).allFinite()) solver.xn.row(k).setZero();  // such points fail scoring anyway
+    if (!solver.Ransac(&start, &inliers, &sum.ransac_iterations))
+      return refuse("no initial pose: no sample of the matched targets gives a pose in front of the camera");
+    refined = solver.Consolidate(start, &inliers, &sum.lm_iterations);
+    sum.init = "ransac";
+  }
+  const int id_inliers = static_cast<int>(inliers.size());
+
+  // Plain dots: project the field's unused targets and accept unique, mutual nearest matches.
+  if (opt.match_plain && refined.in_front && static_cast<int>(inliers.size()) >= opt.min_points) {
+    const Eigen::Matrix3d Rt = refined.world_from_camera.R.transpose();
+    std::vector<int> cand_field;
+    std::vector<Eigen::Vector2d> cand_px;
+    for (Eigen::Index f = 0; f < field_ids.size(); ++f) {
+      if (field_used[f]) continue;
+      Eigen::Vector2d p;
+      if (camera.Project(Rt * (field_xyz.row(f).transpose() - refined.world_from_camera.t), &p) && p.x() > -10 &&
+          p.y() > -10 && p.x() < camera.width() + 10 && p.y() < camera.height() + 10) {
+        cand_field.push_back(static_cast<int>(f));
+        cand_px.push_back(p);
+      }
+    }
+    std::vector<int> plain_det;
+    for (Eigen::Index i = 0; i < ids.size(); ++i)
+      if (ids[i] < 0) plain_det.push_back(static_cast<int>(i));
+    const double gate = opt.plain_gate_px, far = opt.plain_gate_px * opt.plain_ambiguity_ratio;
+    // Nearest and second-nearest in both directions.
+    const int nc = static_cast<int>(cand_px.size()), nd = static_cast<int>(plain_det.size());
+    std::vector<int> best_for_cand(nc, -1);
+    std::vector<double> d1c(nc, HUGE_VAL), d2c(nc, HUGE_VAL);
+    std::vector<int> best_for_det(nd, -1);
+    std::vector<double> d1d(nd, HUGE_VAL), d2d(nd, HUGE_VAL);
+    for (int a = 0; a < nd; ++a) {
+      const Eigen::Vector2d m = image_px.row(plain_det[a]).transpose();
+      for (int b = 0; b < nc; ++b) {
+        const double d = (cand_px[b] - m).norm();
+        if (d < d1d[a]) d2d[a] = d1d[a], d1d[a] = d, best_for_det[a] = b;
+        else if (d < d2d[a]) d2d[a] = d;
+        if (d < d1c[b]) d2c[b] = d1c[b], d1c[b] = d, best_for_cand[b] = a;
+        else if (d < d2c[b]) d2c[b] = d;
+      }
+    }
+    for (int a = 0; a < nd; ++a) {
+      const int b = best_for_det[a];
+      if (b < 0 || best_for_cand[b] != a || d1d[a] > gate || d2d[a] < far || d2c[b] < far) continue;
+      corr.detection.push_back(plain_det[a]);
+      corr.field.push_back(cand_field[b]);
+      corr.plain.push_back(true);
+      ++sum.n_plain_matches;
+    }
+    if (sum.n_plain_matches > 0) {
+      build(&solver);
+      for (int k = sum.n_id_matches; k < static_cast<int>(corr.detection.size()); ++k) inliers.push_back(k);
+      refined = solver.Consolidate(refined.world_from_camera, &inliers, &sum.lm_iterations);
+    }
+  }
+
+  // The result as measured, then the gates.
+  const int n = static_cast<int>(inliers.size());
+  res.world_from_camera = refined.world_from_camera;
+  res.n_points = n;
+  std::vector<bool> is_inlier(corr.detection.size(), false);
+  for (int k : inliers) is_inlier[k] = true;
+  for (size_t k = 0; k < corr.detection.size(); ++k) {
+    (is_inlier[k] ? res.used_ids : res.outlier_ids).push_back(solver.ids[k]);
+  }
+  const FieldPoints w = Rows(solver.world, inliers);
+  const ImagePoints p = Rows(solver.px, inliers);
+  res.residuals_px.resize(n, 2);
+  if (refined.in_front) {
+    const Eigen::Matrix3d Rt = refined.world_from_camera.R.transpose();
+    for (int k = 0; k < n; ++k) {
+      Eigen::Vector2d q;
+      camera.Project(Rt * (w.row(k).transpose() - refined.world_from_camera.t), &q);
+      res.residuals_px.row(k) = p.row(k) - q.transpose();
+    }
+    res.rms_px = n > 0 ? std::sqrt(refined.cost / n) : 0;
+  }
+
+  if (n < opt.min_points)
+    return refuse(internal::Concat("too few targets: ", n, " consistent, need ", opt.min_points));
+  if (!refined.in_front) return refuse("the solution puts targets behind the camera");
+  if (!refined.converged) return refuse("the pose refinement did not converge");
+  if (id_inliers < opt.min_inlier_fraction * sum.n_id_matches)
+    return refuse(internal::Concat("only ", id_inliers, " of ", sum.n_id_matches,
+                                   " ID-matched targets agree on one pose (wrong field or wrong IDs?)"));
+
+  // Geometry of the used image points: a line, or a small patch of the image.
+  {
+    const Eigen::RowVector2d mean = p.colwise().mean();
+    const ImagePoints c = p.rowwise() - mean;
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig(c.transpose() * c);
+    sum.line_ratio = std::sqrt(std::max(0.0, eig.eigenvalues()[0]) / std::max(1e-300, eig.eigenvalues()[1]));
+    const Eigen::RowVector2d lo = p.colwise().minCoeff(), hi = p.colwise().maxCoeff();
+    sum.coverage = (hi - lo).prod() / (static_cast<double>(camera.width()) * camera.height());
+  }
+  // Covariance: s² (JᵀJ)⁻¹ in (C, δθ_W), then in (x, y, z, ω, φ, κ).
+  const double dof = 2.0 * n - 6;
+  const double s2 = std::max(refined.cost / dof, opt.min_sigma_px * opt.min_sigma_px);
+  const Vector6d d = refined.normal.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
+  const Matrix6d corr_normal = d.asDiagonal() * refined.normal * d.asDiagonal();
+  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(corr_normal);
+  sum.condition = eig.eigenvalues()[0] > 0 ? eig.eigenvalues()[5] / eig.eigenvalues()[0] : HUGE_VAL;
+  Matrix6d cov_C_theta = Matrix6d::Zero();
+  if (std::isfinite(sum.condition)) {
+    cov_C_theta = s2 * d.asDiagonal() * corr_normal.inverse() * d.asDiagonal();
+    res.covariance = OpkCovariance(cov_C_theta, refined.world_from_camera.R);
+    res.sigma = res.covariance.diagonal().cwiseMax(0).cwiseSqrt();
+  }
+
+  // A second minimum: both planar solutions from all used points, refined; a distinct one
+  // that fits nearly as well means the data cannot tell the mirror poses apart.
+  {
+    const RefineResult* best = &refined;
+    std::vector<RefineResult> alts;
+    Normalized q = Rows(solver.xn, inliers);
+    if (q.allFinite()) {
+      for (const Pose& start : PlanarPoses(w, q)) {
+        RefineResult a = RefinePose(camera, w, p, start, opt.max_iterations);
+        if (a.in_front && std::isfinite(a.cost)) alts.push_back(a);
+      }
+    }
+    const double dist = std::max(1.0, (w.colwise().mean().transpose() - refined.world_from_camera.t).norm());
+    auto distinct = [&](const RefineResult& a, const RefineResult& b) {
+      return (a.world_from_camera.t - b.world_from_camera.t).norm() > 1e-5 * dist ||
+             RotationAngle(a.world_from_camera.R, b.world_from_camera.R) > 1e-5;
+    };
+    for (const RefineResult& a : alts) {
+      if (!distinct(a, *best)) continue;
+      const double rms = std::sqrt(a.cost / n);
+      if (sum.second_minimum_rms_px == 0 || rms < sum.second_minimum_rms_px) sum.second_minimum_rms_px = rms;
+      if (a.cost < best->cost) {
+        // RANSAC's minimum is not the global one: refuse rather than pick silently.
+        return refuse(internal::Concat("ambiguous pose: a different solution fits better (rms ", rms, " px vs ",
+                                       res.rms_px, " px)"));
+      }
+    }
+    if (sum.second_minimum_rms_px > 0 && sum.second_minimum_rms_px < opt.ambiguity_rms_ratio * std::max(res.rms_px, 1e-9))
+      return refuse(internal::Concat("ambiguous pose: the mirror solution fits almost as well (rms ",
+                                     sum.second_minimum_rms_px, " px vs ", res.rms_px, " px)"));
+  }
+
+  if (res.rms_px > opt.max_rms_px)
+    return refuse(internal::Concat("RMS ", res.rms_px, " px above the limit ", opt.max_rms_px, " px"));
+  if (sum.line_ratio < opt.min_line_ratio)
+    return refuse(internal::Concat("poor geometry: the targets lie on a line in the image (ratio ", sum.line_ratio, ")"));
+  if (sum.coverage < opt.min_coverage)
+    return refuse(internal::Concat("poor geometry: the targets cover ", 100 * sum.coverage, " % of the image"));
+  if (!(sum.condition <= opt.max_condition))
+    return refuse(internal::Concat("poor geometry: condition number ", sum.condition, " above ", opt.max_condition));
+  const double sigma_pos = cov_C_theta.diagonal().head<3>().cwiseSqrt().maxCoeff();
+  const double sigma_rot = cov_C_theta.diagonal().tail<3>().cwiseSqrt().maxCoeff();
+  if (sigma_pos > opt.max_sigma_mm)
+    return refuse(internal::Concat("poorly determined: position sigma ", sigma_pos, " mm above ", opt.max_sigma_mm, " mm"));
+  if (DegFromRad(sigma_rot) > opt.max_sigma_deg)
+    return refuse(internal::Concat("poorly determined: attitude sigma ", DegFromRad(sigma_rot), " deg above ",
+                                   opt.max_sigma_deg, " deg"));
+  res.ok = true;
+  return res;
+}
+
+}  // namespace photopose
