@@ -18,6 +18,13 @@ from photopose._core import (  # noqa: F401
 )
 
 # detection (issue 3)
+from photopose._core import (  # noqa: F401
+    DetectionSummary,
+    Detections,
+    Detector,
+    detect,
+    valid_codes,
+)
 
 # camera models and resection (issue 4)
 from photopose._core import (  # noqa: F401, E402
@@ -32,6 +39,13 @@ from photopose.camera import camera_from_dict, read_camera, write_camera  # noqa
 from photopose.resection import resect  # noqa: F401, E402
 
 # survey, hand-eye, end pose, correction (issue 5)
+from photopose._core import (  # noqa: F401
+    BundleOptions,
+    BundleResult,
+    BundleSummary,
+    bundle_adjust,
+    bundle_project,
+)
 
 # drivers (issue 6)
 
