@@ -5,6 +5,7 @@ fragmented packets, malformed lines, dropped connections, the tracker gone and b
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import shutil
 import signal
@@ -25,6 +26,15 @@ from photopose.drivers.tracker import (
 from photopose_mocks.tracker import ASCII_MALFORMED, MockTracker, tracker_sigma_mm
 
 FAST = dict(backoff_min_s=0.02, backoff_max_s=0.1)
+
+
+@contextlib.asynccontextmanager
+async def serving(mock: MockTracker, protocol: str = "ascii"):
+    port = await (mock.start_ascii_tcp() if protocol == "ascii" else mock.start_emscon_tcp())
+    try:
+        yield port
+    finally:
+        await mock.stop()
 
 
 async def _event(tracker, kind, timeout_s=2.0):
@@ -58,12 +68,9 @@ def test_noise_statistics_follow_the_tracker_spec(arun):
 
     async def scenario():
         mock = MockTracker(targets={"T": truth}, seed=3)
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
                 pts = [await tracker.measure("T") for _ in range(400)]
-        finally:
-            await mock.stop()
         return pts
 
     pts = arun(scenario())
@@ -79,8 +86,7 @@ def test_noise_statistics_follow_the_tracker_spec(arun):
 def test_latency_and_timeout(arun):
     async def scenario():
         mock = MockTracker(latency_s=0.08)
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
                 t0 = time.monotonic()
                 await tracker.measure("P")
@@ -88,12 +94,9 @@ def test_latency_and_timeout(arun):
                 with pytest.raises(TrackerError) as err:
                     await tracker.measure("P", timeout_s=0.02)
                 assert err.value.reason == "timeout"
-                await asyncio.sleep(0.1)  # the late answer arrives with nobody waiting
+                p = await tracker.measure("P")  # sent before the late answer arrives
+                assert p.seq == 3  # this request's answer, never the late one (seq 2)
                 assert tracker.stats()["unsolicited"] == 1
-                p = await tracker.measure("Q")
-                assert p.name == "Q"  # never the late answer to the previous request
-        finally:
-            await mock.stop()
 
     arun(scenario())
 
@@ -121,12 +124,9 @@ async def _beam_break_scenario(tracker, mock):
 def test_beam_break_events_over_tcp(arun):
     async def scenario():
         mock = MockTracker()
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
                 await _beam_break_scenario(tracker, mock)
-        finally:
-            await mock.stop()
 
     arun(scenario())
 
@@ -134,8 +134,7 @@ def test_beam_break_events_over_tcp(arun):
 def test_fragmented_packets(arun):
     async def scenario():
         mock = MockTracker(fragment_bytes=3, targets={"A": (1000, 2, 3)}, noise=False)
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
                 p = await tracker.measure("A")
                 assert p.xyz == (1000.0, 2.0, 3.0)
@@ -143,8 +142,6 @@ def test_fragmented_packets(arun):
                     got = [await points.next(2.0) for _ in range(5)]
                 assert [g.seq for g in got] == list(range(got[0].seq, got[0].seq + 5))
                 assert tracker.stats()["malformed"] == 0
-        finally:
-            await mock.stop()
 
     arun(scenario())
 
@@ -153,8 +150,7 @@ def test_fragmented_packets(arun):
 def test_malformed_lines_are_skipped_and_counted(arun, kind):
     async def scenario():
         mock = MockTracker(targets={"A": (1000, 2, 3)}, noise=False)
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
                 await tracker.measure("A")
                 mock.inject_malformed(kind)
@@ -163,8 +159,6 @@ def test_malformed_lines_are_skipped_and_counted(arun, kind):
                 stats = tracker.stats()
                 assert stats["malformed"] == 1, stats
                 assert stats["lost"] == 1  # the bad line took a sequence number: the gap shows
-        finally:
-            await mock.stop()
 
     arun(scenario())
 
@@ -172,8 +166,7 @@ def test_malformed_lines_are_skipped_and_counted(arun, kind):
 def test_dropped_connection_reconnects_and_the_stream_resumes(arun):
     async def scenario():
         mock = MockTracker()
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port, **FAST) as tracker:
                 async with tracker.stream("P", rate_hz=100) as points:
                     await points.next(2.0)
@@ -189,8 +182,6 @@ def test_dropped_connection_reconnects_and_the_stream_resumes(arun):
                         p = await points.next(2.0)
                 assert (await tracker.measure("P")).seq >= 1
                 assert tracker.stats()["reconnects"] == 1 and mock.stats["connections"] == 2
-        finally:
-            await mock.stop()
 
     arun(scenario())
 
@@ -221,8 +212,7 @@ def test_tracker_gone_and_back_with_back_off(arun):
 def test_refusals_carry_the_error_code(arun):
     async def scenario():
         mock = MockTracker()
-        port = await mock.start_ascii_tcp()
-        try:
+        async with serving(mock) as port:
             async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
                 await tracker.ping()
                 with pytest.raises(TrackerError) as err:
@@ -233,8 +223,6 @@ def test_refusals_carry_the_error_code(arun):
                 assert err.value.reason == "bad_arguments"
                 with pytest.raises(ValueError):
                     await tracker.measure("no spaces")
-        finally:
-            await mock.stop()
 
     arun(scenario())
 
@@ -297,16 +285,28 @@ def test_serial_device_missing_is_a_clear_error(arun, tmp_path):
 def test_emscon_measure_events_and_stream(arun, result_first):
     async def scenario():
         mock = MockTracker(default_target=(0, 6000, 0), seed=2, emscon_result_first=result_first)
-        port = await mock.start_emscon_tcp()
-        try:
+        async with serving(mock, "emscon") as port:
             async with open_tracker("emscon", host="127.0.0.1", port=port, initialize=True, **FAST) as tracker:
                 p = await tracker.measure("CP2")
                 assert p.name == "CP2" and abs(p.y - 6000) < 0.3
                 assert p.sigma == pytest.approx((0.051,) * 3)
                 await _beam_break_scenario(tracker, mock)
                 assert tracker.stats()["ignored"] == 0
-        finally:
-            await mock.stop()
+
+    arun(scenario())
+
+
+def test_emscon_timeout_resets_the_link_so_a_late_result_is_never_taken(arun):
+    async def scenario():
+        mock = MockTracker(latency_s=0.1)
+        async with serving(mock, "emscon") as port:
+            async with open_tracker("emscon", host="127.0.0.1", port=port, **FAST) as tracker:
+                with pytest.raises(TrackerError) as err:
+                    await tracker.measure("A", timeout_s=0.03)
+                assert err.value.reason == "timeout"
+                await _event(tracker, "link_restored")
+                assert (await tracker.measure("A")).seq == 1  # the timed-out one was never counted
+                assert mock.stats["measurements"] == 2
 
     arun(scenario())
 
@@ -314,8 +314,7 @@ def test_emscon_measure_events_and_stream(arun, result_first):
 def test_emscon_faults_fragments_malformed_drop(arun):
     async def scenario():
         mock = MockTracker(fragment_bytes=5, latency_s=0.01)
-        port = await mock.start_emscon_tcp()
-        try:
+        async with serving(mock, "emscon") as port:
             async with open_tracker("emscon", host="127.0.0.1", port=port, **FAST) as tracker:
                 assert (await tracker.measure("A")).status == "ok"
                 mock.inject_malformed("unknown")  # a packet outside the subset: skipped
@@ -333,8 +332,6 @@ def test_emscon_faults_fragments_malformed_drop(arun):
                 await _event(tracker, "link_restored")
                 assert (await tracker.measure("A")).status == "ok"
                 assert tracker.stats()["reconnects"] == 2
-        finally:
-            await mock.stop()
 
     arun(scenario())
 

@@ -39,6 +39,7 @@ from photopose.drivers.tracker import (
     SerialTransport,
     TrackerPoint,
     _StreamLink,
+    cancel_task,
     checksum,
     encode_line,
     format_point,
@@ -68,7 +69,7 @@ class MockTracker:
         self.noise, self.latency_s, self.fragment_bytes = noise, latency_s, fragment_bytes
         self.emscon_result_first = emscon_result_first
         self.host = host
-        self.beam_broken = False
+        self.beam_broken = self._restoring = False
         self._pending_malformed: list[str] = []
         self._servers: list[asyncio.AbstractServer] = []
         self._conns: set["_Connection"] = set()
@@ -106,10 +107,14 @@ class MockTracker:
                 c.event("beam_broken")
 
     def restore_beam(self) -> None:
-        if self.beam_broken:
-            self.beam_broken = False
-            for c in list(self._conns):
-                c.event("target_reacquired")
+        """The event goes out first, then measurements resume (as a tracker reports it)."""
+        async def restore():
+            await asyncio.gather(*(c._send_event("target_reacquired") for c in list(self._conns)))
+            self.beam_broken = self._restoring = False
+
+        if self.beam_broken and not self._restoring:
+            self._restoring = True
+            self._spawn(restore())
 
     def inject_malformed(self, kind: str, count: int = 1) -> None:
         """The next `count` messages sent (on any connection) are each preceded by bad input."""
@@ -221,27 +226,34 @@ class _Connection:
 
     async def _stop_stream(self) -> None:
         task, self._stream = self._stream, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_task(task)
 
-
-class _AsciiConnection(_Connection):
     async def serve(self) -> None:
-        decoder = LineDecoder()
+        decoder = self.decoder()
         while True:
             data = await self.link.read()
             if not data:
                 return
             decoder.feed(data)
-            while not isinstance(frame := decoder.next(), NeedMore):
-                if isinstance(frame, Malformed):
+            while not isinstance(msg := decoder.next(), NeedMore):
+                if isinstance(msg, Malformed):
                     self.mock.stats["malformed_received"] += 1
-                    await self.line(["ERR", 5, frame.reason.replace(",", ";").replace("*", "")[:80]])
-                    continue
-                self.mock.stats["commands"] += 1
-                await self.command(frame)
+                    if not await self.malformed(msg):
+                        return
+                else:
+                    await self.handle(msg)
+
+
+class _AsciiConnection(_Connection):
+    decoder = LineDecoder
+
+    async def malformed(self, msg: Malformed) -> bool:
+        await self.line(["ERR", 5, msg.reason.replace(",", ";").replace("*", "")[:80]])
+        return True
+
+    async def handle(self, frame: tuple[str, ...]) -> None:
+        self.mock.stats["commands"] += 1
+        await self.command(frame)
 
     async def line(self, fields: Sequence[object], numbered: bool = False) -> None:
         """Sends a line; a numbered one (PT, ST, EV) gets the next sequence number in fields[1]."""
@@ -320,24 +332,19 @@ def _rate(text: str) -> float | None:
 
 
 class _EmsconConnection(_Connection):
-    async def serve(self) -> None:
-        decoder = emscon.PacketDecoder(from_client=True)
-        while True:
-            data = await self.link.read()
-            if not data:
-                return
-            decoder.feed(data)
-            while not isinstance(msg := decoder.next(), NeedMore):
-                if isinstance(msg, Malformed):
-                    self.mock.stats["malformed_received"] += 1
-                    if msg.reason.startswith("fatal:"):
-                        return  # framing lost: a real server would drop the client too
-                    continue
-                if isinstance(msg, emscon.UnknownPacket):
-                    await self.packet(emscon.encode_error(emscon.C_GET_SYSTEM_STATUS, 2))
-                    continue
-                self.mock.stats["commands"] += 1
-                await self.command(msg)
+    @staticmethod
+    def decoder():
+        return emscon.PacketDecoder(from_client=True)
+
+    async def malformed(self, msg: Malformed) -> bool:
+        return not msg.reason.startswith("fatal:")  # framing lost: a real server would drop the client too
+
+    async def handle(self, msg) -> None:
+        if isinstance(msg, emscon.UnknownPacket):
+            await self.packet(emscon.encode_error(emscon.C_GET_SYSTEM_STATUS, 2))
+            return
+        self.mock.stats["commands"] += 1
+        await self.command(msg)
 
     async def packet(self, data: bytes) -> None:
         bad = self.mock._take_malformed(EMSCON_MALFORMED)

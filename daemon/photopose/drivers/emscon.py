@@ -34,6 +34,7 @@ from photopose.drivers.tracker import (
     _check_name,
     _LinkedSource,
     _put_latest,
+    cancel_task,
 )
 
 # ES_DataType
@@ -315,10 +316,7 @@ class EmsconTrackerSource(_LinkedSource):
     async def _stop_stream(self) -> None:
         self._streaming = None
         task, self._stream_task = self._stream_task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_task(task)
 
     async def _repeat(self, name: str, period_s: float) -> None:
         next_t = time.monotonic()

@@ -304,25 +304,27 @@ class _SerialLink(Link):
 
     def __init__(self, port):
         self._port = port
+        self._ready: asyncio.Future | None = None
 
     async def read(self) -> bytes:
         import serial
 
         loop = asyncio.get_running_loop()
-        while True:
+        while self._port.is_open:
             try:
                 data = self._port.read(self._port.in_waiting or 1)
             except (serial.SerialException, OSError, TypeError):
                 return b""  # the device went away (a closed pty reports EIO)
             if data:
                 return data
-            ready = loop.create_future()
+            self._ready = ready = loop.create_future()
             fd = self._port.fileno()
             loop.add_reader(fd, lambda: ready.done() or ready.set_result(None))
             try:
                 await ready
             finally:
                 loop.remove_reader(fd)
+        return b""
 
     async def write(self, data: bytes) -> None:
         import serial
@@ -333,6 +335,9 @@ class _SerialLink(Link):
             raise OSError(str(exc)) from None
 
     async def close(self) -> None:
+        if self._ready is not None and not self._ready.done():
+            asyncio.get_running_loop().remove_reader(self._port.fileno())
+            self._ready.set_result(None)  # wakes a pending read, which then sees the port closed
         self._port.close()
 
 
@@ -420,10 +425,7 @@ class _LinkedSource(TrackerSource):
 
     async def close(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_task(task)
         await self._drop_link()
         for q in self._streams:
             _put_latest(q, None)
@@ -547,9 +549,9 @@ class _LinkedSource(TrackerSource):
                 for q in self._streams:
                     if _put_latest(q, msg):
                         self._stats["dropped_points"] += 1
-            elif self._replies is not None:
+            elif where == "reply" and self._replies is not None:
                 self._replies.put_nowait(msg)
-            else:
+            else:  # no request waiting, or the late answer to one that timed out
                 self._stats["unsolicited"] += 1
 
     @contextlib.asynccontextmanager
@@ -568,14 +570,29 @@ class _LinkedSource(TrackerSource):
             finally:
                 self._replies = None
 
+    async def _on_timeout(self) -> None:
+        """The answer may still come and must never be taken for the next request's: by
+        default the link is reset (the reader sees it close and reconnects)."""
+        if self._link is not None:
+            await self._link.close()
+
     async def _reply(self, replies: asyncio.Queue, deadline: float, what: str):
         try:
             msg = await asyncio.wait_for(replies.get(), max(0.0, deadline - time.monotonic()))
         except asyncio.TimeoutError:
+            await self._on_timeout()
             raise TrackerError(f"tracker at {self.transport.describe()}: no reply to {what}", reason="timeout") from None
         if isinstance(msg, TrackerError):
             raise msg
         return msg
+
+
+async def cancel_task(task: asyncio.Task | None) -> None:
+    """Cancels a task and waits until it has finished."""
+    if task is not None:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
 
 
 def _put_latest(q: asyncio.Queue, item) -> bool:
@@ -604,10 +621,16 @@ class AsciiTrackerSource(_LinkedSource):
         super().__init__(transport, **kw)
         self._decoder = LineDecoder()
         self._last_seq: int | None = None
+        self._late_replies = 0
 
     def _reset_decoder(self) -> None:
         self._decoder = LineDecoder()
         self._last_seq = None  # the bridge numbers lines per connection
+        self._late_replies = 0
+
+    async def _on_timeout(self) -> None:
+        # The bridge answers every command exactly once and in order: skip the late answer.
+        self._late_replies += 1
 
     def _decoder_feed(self, data: bytes) -> None:
         self._decoder.feed(data)
@@ -623,7 +646,12 @@ class AsciiTrackerSource(_LinkedSource):
             self._last_seq = msg.seq
         if isinstance(msg, TrackerEvent):
             return "event"
-        return "point" if isinstance(msg, TrackerPoint) and msg.streamed else "reply"
+        if isinstance(msg, TrackerPoint) and msg.streamed:
+            return "point"
+        if self._late_replies:
+            self._late_replies -= 1
+            return "late"
+        return "reply"
 
     async def _command(self, fields: Sequence[object], timeout_s: float):
         deadline = time.monotonic() + timeout_s
