@@ -44,21 +44,38 @@ async def _event(tracker, kind, timeout_s=2.0):
             return ev
 
 
-@pytest.fixture
-def pty_pair(tmp_path):
-    """Two linked pseudo-terminals from socat: (mock end, driver end)."""
-    if shutil.which("socat") is None:
-        pytest.skip("socat is not installed")
-    a, b = tmp_path / "tracker", tmp_path / "driver"
+def _socat(a, b) -> subprocess.Popen:
+    for link in (a, b):
+        link.unlink(missing_ok=True)
     proc = subprocess.Popen(["socat", f"pty,raw,echo=0,link={a}", f"pty,raw,echo=0,link={b}"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 5
     while not (a.exists() and b.exists()):
         assert time.monotonic() < deadline and proc.poll() is None, "socat did not create the pty pair"
         time.sleep(0.01)
-    yield str(a), str(b)
-    proc.terminate()
-    proc.wait(5)
+    return proc
+
+
+@pytest.fixture
+def pty_pair(tmp_path):
+    """Two linked pseudo-terminals from socat: (mock end, driver end, restart()). restart()
+    kills socat (a serial adapter pulled out) and makes a new pair under the same names."""
+    if shutil.which("socat") is None:
+        pytest.skip("socat is not installed")
+    a, b = tmp_path / "tracker", tmp_path / "driver"
+    procs = [_socat(a, b)]
+
+    def restart(kill_only: bool = False):
+        procs[-1].kill()
+        procs[-1].wait(5)
+        if not kill_only:
+            procs.append(_socat(a, b))
+
+    yield str(a), str(b), restart
+    for proc in procs:
+        if proc.poll() is None:
+            proc.terminate()
+            proc.wait(5)
 
 
 def test_noise_statistics_follow_the_tracker_spec(arun):
@@ -244,7 +261,7 @@ def test_open_fails_clearly_when_nothing_listens(arun):
 # --- serial (socat pty pair) ----------------------------------------------------------
 
 def test_ascii_over_a_pty_with_faults(arun, pty_pair):
-    mock_end, driver_end = pty_pair
+    mock_end, driver_end, _ = pty_pair
 
     async def scenario():
         mock = MockTracker(targets={"A": (3000, 0, 0)}, seed=5)
@@ -265,6 +282,29 @@ def test_ascii_over_a_pty_with_faults(arun, pty_pair):
                     mock.inject_malformed(kind)
                     assert (await tracker.measure("A")).name == "A"
                 assert tracker.stats()["malformed"] == len(ASCII_MALFORMED)
+        finally:
+            await mock.stop()
+
+    arun(scenario())
+
+
+def test_serial_adapter_pulled_and_plugged_back(arun, pty_pair):
+    mock_end, driver_end, restart = pty_pair
+
+    async def scenario():
+        mock = MockTracker()
+        await mock.start_ascii_serial(mock_end)
+        try:
+            async with AsciiTrackerSource(SerialTransport(driver_end), **FAST) as tracker:
+                await tracker.measure("A")
+                restart(kill_only=True)  # the pty pair disappears
+                await _event(tracker, "link_lost")
+                await asyncio.sleep(0.2)
+                assert tracker.stats()["connect_failures"] >= 1  # the device node is gone
+                restart()
+                await mock.start_ascii_serial(mock_end)
+                await _event(tracker, "link_restored", timeout_s=3.0)
+                assert (await tracker.measure("A")).name == "A"
         finally:
             await mock.stop()
 
