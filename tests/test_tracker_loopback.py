@@ -104,7 +104,7 @@ def test_latency_and_timeout(arun):
     async def scenario():
         mock = MockTracker(latency_s=0.08)
         async with serving(mock) as port:
-            async with open_tracker("ascii", host="127.0.0.1", port=port) as tracker:
+            async with open_tracker("ascii", host="127.0.0.1", port=port, **FAST) as tracker:
                 t0 = time.monotonic()
                 await tracker.measure("P")
                 assert 0.08 <= time.monotonic() - t0 < 0.5
@@ -114,6 +114,11 @@ def test_latency_and_timeout(arun):
                 p = await tracker.measure("P")  # sent before the late answer arrives
                 assert p.seq == 3  # this request's answer, never the late one (seq 2)
                 assert tracker.stats()["unsolicited"] == 1
+                mock.latency_s = 1.0  # a bridge that stops answering: two timeouts reset the link
+                for _ in range(2):
+                    with pytest.raises(TrackerError):
+                        await tracker.measure("P", timeout_s=0.05)
+                await _event(tracker, "link_lost")
 
     arun(scenario())
 

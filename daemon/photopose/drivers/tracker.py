@@ -630,6 +630,9 @@ class AsciiTrackerSource(_LinkedSource):
 
     async def _on_timeout(self) -> None:
         # The bridge answers every command exactly once and in order: skip the late answer.
+        # If an earlier one is still missing the bridge is not answering: reset the link.
+        if self._late_replies:
+            await super()._on_timeout()
         self._late_replies += 1
 
     def _decoder_feed(self, data: bytes) -> None:
@@ -700,7 +703,7 @@ class PointStream:
         self._queue: asyncio.Queue = asyncio.Queue(queue_size)
 
     async def __aenter__(self) -> "PointStream":
-        if any(self.source._streams):
+        if self.source._streams:
             raise RuntimeError("a stream is already running on this tracker source")
         self.source._streams.append(self._queue)
         try:
