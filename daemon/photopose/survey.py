@@ -265,12 +265,13 @@ def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, opt
     usable = [i for i in range(len(images)) if i not in {r["index"] for r in rejected}]
     f_px = float(intr[0])
     norm = {i: dict(zip(coded[i], _normalise(np.array(list(coded[i].values())), intr))) for i in usable}
-    # Best pair: many common targets and a wide angle between the pair's views.
+    # Best pair: many common targets and a wide angle between the pair's views. The relative
+    # orientation is tried on the pairs with the most common targets only.
+    pairs = [(len(set(norm[a]) & set(norm[b])), a, b) for a, b in combinations(usable, 2)]
+    pairs = sorted((p for p in pairs if p[0] >= max(options.min_coded, 8)), reverse=True)[:12]
     best = None
-    for a, b in combinations(usable, 2):
+    for _, a, b in pairs:
         common = sorted(set(norm[a]) & set(norm[b]))
-        if len(common) < max(options.min_coded, 8):
-            continue
         n1 = np.array([norm[a][t] for t in common])
         n2 = np.array([norm[b][t] for t in common])
         C_from_P2, method, rms, angle = _relative_orientation(n1, n2, f_px)
@@ -368,10 +369,11 @@ def _add_plain_dots(images: list[ImageTargets], block: _Block, options: SurveyOp
         hb = np.column_stack([dots_n[b], np.ones(len(dots_n[b]))])
         lines = ha @ E.T  # epipolar line in b of each dot of a
         dist = np.abs(lines @ hb.T) / np.linalg.norm(lines[:, :2], axis=1)[:, None] * intr[0]
-        for p, q in zip(*np.nonzero(dist < gate)):
-            X, angle = _triangulate([(block.poses[a], dots_n[a][p]), (block.poses[b], dots_n[b][q])])
-            if angle >= options.min_angle_deg and _in_front(block.poses[a], X)[0] and _in_front(block.poses[b], X)[0]:
-                candidates.append(X)
+        p, q = np.nonzero(dist < gate)
+        if len(p):
+            Xa, front, angle, _ = _two_view(block.poses[a].inverse() @ block.poses[b], dots_n[a][p], dots_n[b][q])
+            keep = front & (angle >= options.min_angle_deg)
+            candidates += list(block.poses[a].apply(Xa[keep]))
     if not candidates:
         return {}
     X = np.array(candidates)
