@@ -108,6 +108,7 @@ def cli_block(block, tmp_path, monkeypatch):
     class Detections:
         def __init__(self, im):
             self.ids, self.xy = im.ids, im.xy
+            self.axes = np.full((len(im.ids), 2), 3.0)
 
     monkeypatch.setattr(photopose, "detect", lambda image, bits=14: Detections(block.images[int(image[0, 0])]), raising=False)
     cam = tmp_path / "cam.json"
@@ -176,7 +177,7 @@ def test_survey_of_the_shared_samples(samples):
     images = []
     for k in (0, 1):
         d = photopose.detect(read_image(samples / f"sample{k}.png"))
-        images.append(ImageTargets(f"sample{k}.png", np.asarray(d.ids), np.asarray(d.xy)))
+        images.append(ImageTargets.from_detections(f"sample{k}.png", d))
     res = survey(images, camera, PointSet([str(i) for i in fld.ids], fld.xyz), options=SurveyOptions(sigma_px=0.02))
     truth = dict(zip(fld.ids.tolist(), fld.xyz))
     err = np.array([x - truth[i] for i, x in zip(res.field.ids.tolist(), res.field.xyz) if i in truth])

@@ -52,11 +52,19 @@ class SurveyOptions:
 
 @dataclass
 class ImageTargets:
-    """The detections of one image: ids (int64, −1 for a plain dot) and centres (N×2 px)."""
+    """The detections of one image: ids (int64, −1 for a plain dot), centres (N×2 px) and,
+    optionally, each centre dot's semi-major axis (px)."""
 
     name: str
     ids: np.ndarray
     xy: np.ndarray
+    size_px: np.ndarray | None = None
+
+    @classmethod
+    def from_detections(cls, name: str, det) -> "ImageTargets":
+        """From a photopose.detect result."""
+        axes = np.asarray(det.axes, dtype=float).reshape(-1, 2)
+        return cls(name, np.asarray(det.ids, dtype=np.int64), np.asarray(det.xy, dtype=float).reshape(-1, 2), axes.max(axis=1))
 
 
 @dataclass
@@ -338,11 +346,17 @@ def _add_plain_dots(images: list[ImageTargets], block: _Block, options: SurveyOp
     coded_pts = np.array(list(block.points.values()))
     dots, dots_n = {}, {}
     for i in oriented:
-        xy = images[i].xy[images[i].ids < 0]
+        im = images[i]
+        xy = im.xy[im.ids < 0]
         if len(xy) and len(coded_pts):
-            # An undecoded coded target shows up as a plain dot on a coded point's image.
+            # Blobs on a coded target (its centre when the ring was not read, a lone code
+            # sector) are no plain targets: drop dots within the ring (3 dot radii) of a
+            # coded point's image.
+            radius = 3 * gate
+            if im.size_px is not None and (im.ids >= 0).any():
+                radius = max(radius, 3.5 * float(np.median(im.size_px[im.ids >= 0])))
             uv = photopose.bundle_project(intr, block.poses[i], coded_pts)
-            near = np.min(np.linalg.norm(xy[:, None, :] - uv[None, :, :], axis=2), axis=1) < 3 * gate
+            near = np.min(np.linalg.norm(xy[:, None, :] - uv[None, :, :], axis=2), axis=1) < radius
             xy = xy[~near]
         dots[i] = xy
         dots_n[i] = _normalise(xy, intr)

@@ -41,7 +41,7 @@ def _detect_all(paths: list[str], bits: int):
             det = detect(image, bits=bits)
         except ValueError as e:
             raise InputError(path, f"detection failed: {e}") from None
-        out.append(ImageTargets(path, np.asarray(det.ids, dtype=np.int64), np.asarray(det.xy, dtype=float)))
+        out.append(ImageTargets.from_detections(path, det))
     return out
 
 
