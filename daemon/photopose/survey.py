@@ -323,7 +323,12 @@ def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, opt
         img = np.array([norm[i][t] for t in ts])
         ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, reprojectionError=5.0 / f_px, flags=cv2.SOLVEPNP_EPNP)
         if not ok or inl is None or len(inl) < options.min_coded:
-            rejected.append({"index": i, "image": images[i].name, "reason": "resection failed"})
+            if len(ts) < len(coded[i]) / 2:
+                # Few ids in common and those do not fit: ids shared by chance with another field.
+                raise InputError(images[i].name, f"its {len(coded[i])} coded targets do not fit the block (only "
+                                 f"{0 if inl is None else len(inl)} of {len(ts)} common ones agree): an image of another field?")
+            rejected.append({"index": i, "image": images[i].name,
+                             "reason": f"resection failed: only {0 if inl is None else len(inl)} of {len(ts)} common coded targets agree"})
             usable.remove(i)
             continue
         inl = inl.ravel()
@@ -444,7 +449,7 @@ def survey(images: list[ImageTargets], camera: dict, control: PointSet | None = 
             continue
         others = set().union(*[set(coded[k]) for k in range(len(images)) if k != i and k not in bad])
         shared = len(set(coded[i]) & others)
-        if shared < 3:
+        if shared < 3 or (shared < options.min_coded and shared < len(coded[i]) / 2):
             raise InputError(im.name, f"only {shared} of its {len(coded[i])} coded targets appear in the other images: an image of another field?")
     if len(images) - len(rejected) < 2:
         raise MeasurementError(f"only {len(images) - len(rejected)} image(s) with at least {options.min_coded} coded targets, need 2")
