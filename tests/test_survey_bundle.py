@@ -77,3 +77,18 @@ def test_bundle_adjust_rejects_unknown_options_and_bad_sizes():
         photopose.bundle_adjust(poses, pts, INTR, i[:-1], j, obs[:, 2:])
     with pytest.raises(ValueError, match="loss must be"):
         photopose.bundle_adjust(poses, pts, INTR, i, j, obs[:, 2:], loss="l1")
+
+
+@pytest.mark.parametrize("solver", ["sparse_schur", "iterative_schur", "dense_schur"])
+@pytest.mark.parametrize("loss", ["huber", "cauchy", "none"])
+def test_solvers_and_losses_agree_and_reject_gross_errors(solver, loss):
+    poses, pts, obs = synthetic_block(8, seed=2)
+    obs = obs.copy()
+    bad = [5, 60, 130]
+    obs[bad, 2] += 3.0
+    i, j = obs[:, 0].astype(np.int32), obs[:, 1].astype(np.int32)
+    r = photopose.bundle_adjust(poses, pts + 0.5, INTR, i, j, obs[:, 2:], solver=solver, loss=loss, sigma_px=0.03)
+    assert r.summary.converged, r.summary.message
+    assert not any(r.inlier[k] for k in bad) and sum(r.inlier) == len(obs) - len(bad)
+    d = photopose.datum_transform(r.points, pts, scale=True)
+    assert d.rms < 0.03

@@ -269,7 +269,12 @@ BundleResult BundleAdjust(const std::vector<Pose>& world_from_camera_start, cons
                            (n_pose_unknowns + 3 * n_valid + static_cast<int>(free_intr.size()));
     sigma0 = redundancy > 0 ? std::sqrt(sum_sq / redundancy) : 0.0;
     if (round == options.max_reject_rounds) break;
-    const double limit = std::max(options.reject_k * sigma0, options.reject_min_px);
+    // Only the gross ones first (above half the largest residual): without a robust loss a
+    // gross error also drags its neighbours' residuals over k·σ0 in the first round.
+    double largest = 0;
+    for (int k = 0; k < n_obs; ++k)
+      if (blocks[k]) largest = std::max(largest, residual_of(k).norm());
+    const double limit = std::max({options.reject_k * sigma0, options.reject_min_px, 0.5 * largest});
     int newly = 0;
     for (int k = 0; k < n_obs; ++k) {
       if (!blocks[k] || residual_of(k).norm() <= limit) continue;

@@ -64,11 +64,11 @@ struct BundleOptions {
   bool calibrate_decentring = true;       // p1 p2
   bool equal_focal = true;                // fy = fx · (fy/fx of the start values): square pixels
 
-  // Outlier rejection: after each adjustment, observations with |r| > max(k·σ0, min) are
-  // removed and the block re-adjusted, at most this many rounds.
+  // Outlier rejection: after each adjustment, observations with |r| > max(k·σ0, min,
+  // half the largest |r|) are removed and the block re-adjusted, at most this many rounds.
   double reject_k = 4.0;
   double reject_min_px = 0.1;
-  int max_reject_rounds = 5;
+  int max_reject_rounds = 10;
   int min_rays_per_point = 2;  // points left with fewer observations are dropped
 
   BundleSolver solver = BundleSolver::kSparseSchur;
