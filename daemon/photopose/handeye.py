@@ -251,6 +251,8 @@ def control_point_residuals(result: HandEye, stations: list[Station]) -> tuple[f
         if s.control is None:
             continue
         idx = [s.control.names.index(n) for n in names if n in s.control.names]
+        if not idx:  # no station used (all flagged): no common points to compare
+            continue
         nom = np.array([nominal[names.index(n)] for n in names if n in s.control.names])
         pred = (s.W_from_P @ P_from_M).apply(nom)
         for k, p_pred in zip(idx, pred):
