@@ -293,3 +293,16 @@ def test_server_default_binds_loopback_only():
         with ModbusClient("127.0.0.1", server.port) as client:
             client.write_holding(5, [65535, 0])
             assert client.read_holding(5, 2) == [65535, 0]
+
+
+def test_server_mode_drops_a_client_that_stalls_mid_request():
+    with ModbusServer(port=0) as server:
+        with socket.create_connection(("127.0.0.1", server.port)) as stalled:
+            stalled.sendall(b"\x00\x01\x00")  # three bytes of a request header, then nothing
+            time.sleep(0.05)
+            with ModbusClient("127.0.0.1", server.port, timeout_s=1.0) as client:
+                t0 = time.monotonic()
+                assert client.read_holding(0, 1) == [0]
+                assert time.monotonic() - t0 < 0.5  # held up by at most the 0.2 s byte timeout
+            stalled.settimeout(1.0)
+            assert stalled.recv(10) == b""  # the server closed the stalled connection

@@ -132,6 +132,9 @@ void Server::Start() {
   const std::string where = Where(options_.host, options_.port);
   ctx_ = modbus_new_tcp_pi(options_.host.c_str(), std::to_string(options_.port).c_str());
   if (!ctx_) throw LinkError(errno, "listen on " + where + ": " + ErrorText(errno));
+  // modbus_receive waits this long for the rest of a started request, holding up the other
+  // clients served by the same thread; a PLC sends a request in one segment.
+  modbus_set_byte_timeout(ctx_, 0, 200000);
   listen_fd_ = modbus_tcp_pi_listen(ctx_, options_.max_clients);
   if (listen_fd_ < 0 || pipe(wake_) != 0) {
     const int errnum = errno;

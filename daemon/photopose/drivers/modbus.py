@@ -10,6 +10,7 @@ libmodbus 3.1.6's modbus_set_float_* helpers (their names are paired with the wr
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import threading
@@ -18,6 +19,7 @@ from typing import Iterable, Sequence
 
 from photopose import _core
 
+log = logging.getLogger(__name__)
 WORD_ORDERS = ("ABCD", "CDAB", "BADC", "DCBA")
 MAX_READ = _core.MODBUS_MAX_READ
 MAX_WRITE = _core.MODBUS_MAX_WRITE
@@ -182,6 +184,8 @@ class ModbusClient:
             if request != "connect":
                 error = ModbusError(f"{request}: reconnect failed: {error}", request=request, errno=error.errno, text=error.text)
             raise self._record(error) from None
+        if self._stats["connects"] or self._stats["connect_failures"]:
+            log.info("PLC at %s:%d: connected again", self.host, self.port)
         self._stats["connects"] += 1
         self._backoff_s = self.backoff_min_s
 
@@ -202,9 +206,12 @@ class ModbusClient:
             try:
                 return call(*args)
             except _core.ModbusLinkError as exc:
-                # A transport fault closed the link: the next request reconnects at once.
-                self._next_attempt = time.monotonic()
-                raise self._record(_error(exc, name)) from None
+                error = _error(exc, name)
+                if not error.exception_reply:
+                    # A transport fault closed the link: the next request reconnects at once.
+                    log.warning("PLC link lost: %s", error)
+                    self._next_attempt = time.monotonic()
+                raise self._record(error) from None
 
     def read_holding(self, addr: int, count: int) -> list[int]:
         _check_block(addr, count, MAX_READ)

@@ -26,11 +26,14 @@ import abc
 import asyncio
 import contextlib
 import dataclasses
+import logging
 import math
 import re
 import time
 from dataclasses import dataclass
 from typing import Sequence
+
+log = logging.getLogger(__name__)
 
 # --- messages -----------------------------------------------------------------------------
 
@@ -507,6 +510,7 @@ class _LinkedSource(TrackerSource):
             await self._drop_link()
             if self._replies is not None:
                 _put_latest(self._replies, TrackerError(f"tracker at {self.transport.describe()}: link lost", reason="link"))
+            log.warning("tracker at %s: link lost%s", self.transport.describe(), ", reconnecting" if self.reconnect else "")
             self._emit(TrackerEvent("link_lost", timestamp_ns=time.monotonic_ns(), detail=self.transport.describe()))
             if not self.reconnect:
                 for q in self._streams:
@@ -524,6 +528,7 @@ class _LinkedSource(TrackerSource):
                 break
             backoff = self.backoff_min_s
             self._stats["reconnects"] += 1
+            log.info("tracker at %s: link restored", self.transport.describe())
             self._emit(TrackerEvent("link_restored", timestamp_ns=time.monotonic_ns(), detail=self.transport.describe()))
 
     def _drain_decoder(self) -> bool:
@@ -737,15 +742,20 @@ class PointStream:
 def open_tracker(kind: str, **settings) -> TrackerSource:
     """Factory: "ascii" (host, port | device, baudrate) or "emscon" (host, port=700).
     Extra settings go to the source (reconnect, backoff_min_s, backoff_max_s)."""
+    def need(key):
+        if key not in settings:
+            raise ValueError(f"tracker kind {kind!r} needs the setting {key!r}")
+        return settings.pop(key)
+
     if kind == "ascii":
         if "device" in settings:
             transport: Transport = SerialTransport(settings.pop("device"), settings.pop("baudrate", 115200))
         else:
-            transport = TcpTransport(settings.pop("host"), settings.pop("port"), settings.pop("connect_timeout_s", 2.0))
+            transport = TcpTransport(need("host"), need("port"), settings.pop("connect_timeout_s", 2.0))
         return AsciiTrackerSource(transport, **settings)
     if kind == "emscon":
         from photopose.drivers.emscon import EmsconTrackerSource
 
-        transport = TcpTransport(settings.pop("host"), settings.pop("port", 700), settings.pop("connect_timeout_s", 2.0))
+        transport = TcpTransport(need("host"), settings.pop("port", 700), settings.pop("connect_timeout_s", 2.0))
         return EmsconTrackerSource(transport, **settings)
     raise ValueError(f"tracker kind {kind!r} is not one of ascii, emscon")
