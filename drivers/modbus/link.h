@@ -65,7 +65,7 @@ class Client {
 
   ClientOptions options_;
   _modbus* ctx_ = nullptr;
-  bool connected_ = false;
+  std::atomic<bool> connected_{false};  // read without the mutex (status queries)
   std::mutex mutex_;
 };
 

@@ -170,8 +170,8 @@ class ModbusClient:
             self._link.close()
 
     def stats(self) -> dict:
-        with self._lock:
-            return dict(self._stats, connected=self._link.connected, backoff_s=self._backoff_s)
+        # Without the request lock: a status page must not wait for a request that times out.
+        return dict(self._stats, connected=self._link.connected, backoff_s=self._backoff_s)
 
     def _connect(self, request: str) -> None:
         try:
