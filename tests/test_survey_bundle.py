@@ -92,3 +92,11 @@ def test_solvers_and_losses_agree_and_reject_gross_errors(solver, loss):
     assert not any(r.inlier[k] for k in bad) and sum(r.inlier) == len(obs) - len(bad)
     d = photopose.datum_transform(r.points, pts, scale=True)
     assert d.rms < 0.03
+
+
+def test_projection_matches_the_camera_module():
+    cam = photopose.Camera.from_dict({"model": "opencv", "width": 2448, "height": 2048,
+                                      **dict(zip(("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"), INTR.tolist()))})
+    rng = np.random.default_rng(1)
+    pts_P = np.column_stack([rng.uniform(-500, 500, 40), rng.uniform(-400, 400, 40), rng.uniform(1200, 2200, 40)])
+    np.testing.assert_allclose(photopose.bundle_project(INTR, photopose.Pose(), pts_P), cam.project(pts_P), atol=1e-8)

@@ -93,22 +93,10 @@ def camera_from_intrinsics(intrinsics: np.ndarray, width: int, height: int) -> d
 
 
 def read_camera_dict(path) -> dict:
-    """The SPEC camera file as an opencv-model dict (InputError naming the file otherwise)."""
-    read_camera = getattr(photopose, "read_camera", None)
-    if read_camera is not None:  # the camera module converts other models
-        cam = read_camera(path)
-        return (cam.to_opencv() if cam.model != "opencv" else cam).to_dict()
-    from photopose.io import read_json
-
-    d = read_json(path)
-    if d.get("model") != "opencv":
-        raise InputError(path, f"camera model {d.get('model')!r} not supported here, expected 'opencv'", field="model")
-    for k in ("width", "height") + _INTRINSIC_KEYS:
-        if not isinstance(d.get(k), (int, float)) or isinstance(d.get(k), bool) or not np.isfinite(d[k]):
-            raise InputError(path, "missing or not a finite number", field=k)
-    if d["fx"] <= 0 or d["fy"] <= 0 or d["width"] <= 0 or d["height"] <= 0:
-        raise InputError(path, "fx, fy, width and height must be > 0", field="fx/fy/width/height")
-    return d
+    """The camera file as an opencv-model dict (other models converted); InputError naming
+    the file otherwise."""
+    cam = photopose.read_camera(path)
+    return (cam if cam.model == "opencv" else cam.to_opencv()).to_dict()
 
 
 def _k_dist(intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,11 +253,11 @@ class _Block:
         return r, images, ids, keys
 
 
-def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, options: SurveyOptions,
+def _orient(images: list[ImageTargets], coded: list[dict], camera_dict: dict, options: SurveyOptions,
             rejected: list, warnings: list) -> _Block:
     """Initial block from coded targets alone, with no prior poses."""
-    import cv2
-
+    intr = intrinsics_from_camera(camera_dict)
+    camera = photopose.Camera.from_dict(camera_dict)
     usable = [i for i in range(len(images)) if i not in {r["index"] for r in rejected}]
     f_px = float(intr[0])
     norm = {i: dict(zip(coded[i], _normalise(np.array(list(coded[i].values())), intr))) for i in usable}
@@ -306,7 +294,6 @@ def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, opt
                 block.points[t] = X
 
     triangulate_new()
-    K = np.eye(3)
     while True:
         todo = [i for i in usable if i not in block.poses]
         if not todo:
@@ -319,24 +306,25 @@ def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, opt
                                  "reason": f"only {counts[k]} coded targets in common with the oriented block (need {options.min_coded})"})
             break
         ts = sorted(set(coded[i]) & set(block.points))
-        obj = np.array([block.points[t] for t in ts])
-        img = np.array([norm[i][t] for t in ts])
-        ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, reprojectionError=5.0 / f_px, flags=cv2.SOLVEPNP_EPNP)
-        if not ok or inl is None or len(inl) < options.min_coded:
+        # The chain's resection: the block's points so far are the field; its quality gates
+        # are opened, since the start camera may miss the distortion by many pixels.
+        sub = TargetField(np.array(ts, dtype=np.int64), np.array([block.points[t] for t in ts]))
+        res = photopose.resect(np.array(ts, dtype=np.int64), np.array([coded[i][t] for t in ts]), camera, sub,
+                               match_plain=False, outlier_threshold_px=8.0, max_rms_px=1e6, max_sigma_mm=1e9,
+                               max_sigma_deg=1e9, min_points=options.min_coded, min_inlier_fraction=0.5)
+        if not res.ok:
             if len(ts) < len(coded[i]) / 2:
                 # Few ids in common and those do not fit: ids shared by chance with another field.
-                raise InputError(images[i].name, f"its {len(coded[i])} coded targets do not fit the block (only "
-                                 f"{0 if inl is None else len(inl)} of {len(ts)} common ones agree): an image of another field?")
-            rejected.append({"index": i, "image": images[i].name,
-                             "reason": f"resection failed: only {0 if inl is None else len(inl)} of {len(ts)} common coded targets agree"})
+                raise InputError(images[i].name, f"its {len(coded[i])} coded targets do not fit the block "
+                                 f"({res.reason}): an image of another field?")
+            rejected.append({"index": i, "image": images[i].name, "reason": f"resection failed: {res.reason}"})
             usable.remove(i)
             continue
-        inl = inl.ravel()
-        rvec, tvec = cv2.solvePnPRefineLM(obj[inl], img[inl], K, None, rvec, tvec)
-        block.poses[i] = photopose.Pose(cv2.Rodrigues(rvec)[0], tvec.ravel()).inverse()
+        block.poses[i] = res.pose
         triangulate_new()
         if len(block.poses) in (4, 8):  # keep the chain tight before it grows further
             block.adjust(options, covariance=False)
+            camera = photopose.Camera.from_dict(camera_from_intrinsics(block.intr, camera.width, camera.height))
             norm = {k: dict(zip(coded[k], _normalise(np.array(list(coded[k].values())), block.intr))) for k in usable}
     return block
 
@@ -366,7 +354,6 @@ def _add_plain_dots(images: list[ImageTargets], block: _Block, options: SurveyOp
         dots[i] = xy
         dots_n[i] = _normalise(xy, intr)
     used = {i: np.zeros(len(dots[i]), bool) for i in oriented}
-    centres = {i: block.poses[i].t for i in oriented}
     axes = {i: block.poses[i].R[:, 2] for i in oriented}
 
     def seed_pairs():
@@ -439,7 +426,6 @@ def survey(images: list[ImageTargets], camera: dict, control: PointSet | None = 
     timing = {}
     t0 = time.perf_counter()
     warnings: list[str] = []
-    intr0 = intrinsics_from_camera(camera)
     coded = _coded_table(images)
     rejected = [{"index": i, "image": im.name, "reason": f"only {len(coded[i])} coded targets (need {options.min_coded})"}
                 for i, im in enumerate(images) if len(coded[i]) < options.min_coded]
@@ -454,7 +440,7 @@ def survey(images: list[ImageTargets], camera: dict, control: PointSet | None = 
     if len(images) - len(rejected) < 2:
         raise MeasurementError(f"only {len(images) - len(rejected)} image(s) with at least {options.min_coded} coded targets, need 2")
 
-    block = _orient(images, coded, intr0, options, rejected, warnings)
+    block = _orient(images, coded, camera, options, rejected, warnings)
     timing["orientation"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     block.adjust(options, covariance=False)

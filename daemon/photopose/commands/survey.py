@@ -47,7 +47,8 @@ def _detect_all(paths: list[str], bits: int):
 
 def run(args) -> int:
     from photopose.cli import emit
-    from photopose.io import read_points, write_field, write_json
+    from photopose import camera_from_dict, write_camera
+    from photopose.io import read_points, write_field
     from photopose.survey import SurveyOptions, read_camera_dict, survey
 
     if args.camera_out and not args.self_calibrate:
@@ -75,7 +76,7 @@ def run(args) -> int:
     # All inputs were good and the block adjusted: write the outputs, each atomically.
     write_field(args.out, res.field)
     if args.camera_out:
-        write_json(args.camera_out, res.camera)
+        write_camera(args.camera_out, camera_from_dict(res.camera))
 
     s = res.bundle.summary
     sig = np.linalg.norm(res.field.sigma, axis=1) if res.field.sigma is not None else np.array([np.nan])
