@@ -187,3 +187,14 @@ def test_survey_of_the_shared_samples(samples):
     for name, pose in res.W_from_P.items():
         ref = poses[name]
         assert np.linalg.norm(pose.t - np.array(ref["t"])) < 0.5
+
+
+def test_an_australis_camera_file_is_read_as_opencv(tmp_path):
+    from photopose import Camera, write_camera
+    from photopose.survey import read_camera_dict
+
+    write_camera(tmp_path / "a.json", Camera.from_dict(TRUE_CAMERA).to_australis())
+    d = read_camera_dict(tmp_path / "a.json")
+    assert d["model"] == "opencv"
+    for k in ("fx", "fy", "cx", "cy"):
+        assert d[k] == pytest.approx(TRUE_CAMERA[k], abs=1e-3)
