@@ -198,3 +198,22 @@ def test_an_australis_camera_file_is_read_as_opencv(tmp_path):
     assert d["model"] == "opencv"
     for k in ("fx", "fy", "cx", "cy"):
         assert d[k] == pytest.approx(TRUE_CAMERA[k], abs=1e-3)
+
+
+@pytest.mark.parametrize("relief_mm, method", [(0.0, "homography"), (600.0, "essential")])
+def test_relative_orientation_picks_the_model_by_the_scene(relief_mm, method):
+    from photopose.survey import _relative_orientation
+    from survey_synth import look_at
+
+    rng = np.random.default_rng(4)
+    pts = np.column_stack([rng.uniform(-500, 500, 40), rng.uniform(-400, 400, 40), rng.uniform(-relief_mm, relief_mm, 40) / 2])
+    C_from_P1 = look_at(np.array([-400.0, 0, -1500]), [0, 0, 0], 0)
+    C_from_P2 = look_at(np.array([400.0, 200, -1400]), [0, 0, 0], 30)
+    n = [(p.inverse().apply(pts)[:, :2] / p.inverse().apply(pts)[:, 2:]) + rng.normal(0, 0.02 / 3500, (40, 2)) for p in (C_from_P1, C_from_P2)]
+    P1_from_P2, got, rms, angle = _relative_orientation(n[0], n[1], 3500.0)
+    assert got == method and rms < 0.5  # RANSAC estimates, before any refinement
+    truth = C_from_P1.inverse() @ C_from_P2
+    cos = (np.trace(P1_from_P2.R.T @ truth.R) - 1) / 2
+    assert np.degrees(np.arccos(min(cos, 1.0))) < 0.2
+    t = truth.t / np.linalg.norm(truth.t)
+    assert np.dot(P1_from_P2.t / np.linalg.norm(P1_from_P2.t), t) > 0.999

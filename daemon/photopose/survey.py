@@ -77,6 +77,7 @@ class SurveyResult:
     rejected_images: list  # {"image", "reason"}
     outliers: list  # {"image", "id", "residual_px"}
     datum: dict | None  # {"method", "rms_mm", "scale", "residuals": [{id, dx, dy, dz, d}], "unmatched"}
+    relative_orientation: dict  # the starting pair: {"images", "method" (homography|essential), "rms_px"}
     bundle: object  # the final photopose.BundleResult
     n_coded: int
     n_plain: int
@@ -224,6 +225,7 @@ class _Block:
         self.poses: dict[int, photopose.Pose] = {}  # image index → C_from_P
         self.points: dict[int, np.ndarray] = {}  # target id → xyz in C
         self.obs: dict[tuple[int, int], np.ndarray] = {}  # (image, id) → xy px
+        self.relative_orientation: dict = {}  # the starting pair: images, method, rms_px
 
     def adjust(self, options: SurveyOptions, *, covariance: bool, controls=None):
         images = sorted(self.poses)
@@ -254,7 +256,7 @@ class _Block:
 
 
 def _orient(images: list[ImageTargets], coded: list[dict], camera_dict: dict, options: SurveyOptions,
-            rejected: list, warnings: list) -> _Block:
+            rejected: list) -> _Block:
     """Initial block from coded targets alone, with no prior poses."""
     intr = intrinsics_from_camera(camera_dict)
     camera = photopose.Camera.from_dict(camera_dict)
@@ -440,7 +442,7 @@ def survey(images: list[ImageTargets], camera: dict, control: PointSet | None = 
     if len(images) - len(rejected) < 2:
         raise MeasurementError(f"only {len(images) - len(rejected)} image(s) with at least {options.min_coded} coded targets, need 2")
 
-    block = _orient(images, coded, camera, options, rejected, warnings)
+    block = _orient(images, coded, camera, options, rejected)
     timing["orientation"] = time.perf_counter() - t0
     t1 = time.perf_counter()
     block.adjust(options, covariance=False)
@@ -535,7 +537,7 @@ def survey(images: list[ImageTargets], camera: dict, control: PointSet | None = 
         W_from_P={images[i].name: block.poses[i] for i in im_list},
         image_rms_px={images[i].name: float(r.image_rms[k]) for k, i in enumerate(im_list)},
         rejected_images=[{"image": x["image"], "reason": x["reason"]} for x in rejected],
-        outliers=outliers, datum=datum, bundle=r,
+        outliers=outliers, datum=datum, relative_orientation=block.relative_orientation, bundle=r,
         n_coded=int(np.sum(valid & (pt_ids < options.plain_id_start))),
         n_plain=int(np.sum(valid & (pt_ids >= options.plain_id_start))),
         warnings=warnings, timing_s=timing)

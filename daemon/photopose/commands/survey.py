@@ -94,6 +94,7 @@ def run(args) -> int:
                    for name, rms in res.image_rms_px.items()],
         "point_sigma_mm": {"rms": float(np.sqrt(np.mean(sig**2))), "median": float(np.median(sig)), "max": float(np.max(sig))},
         "datum": res.datum,
+        "relative_orientation": res.relative_orientation,
         "outliers": res.outliers,
         "camera": res.camera if args.self_calibrate else None,
         "warnings": res.warnings,
@@ -101,6 +102,8 @@ def run(args) -> int:
     }
     lines = [f"survey: {data['n_images']} images, {res.n_coded} coded + {res.n_plain} plain targets, "
              f"image RMS {s.rms_px:.4f} px (sigma0 {s.sigma0_px:.4f} px), {len(res.outliers)} outlier observations"]
+    ro = res.relative_orientation
+    lines.append(f"  start pair {ro['images'][0]} + {ro['images'][1]}: {ro['method']}, RMS {ro['rms_px']:.2f} px (start camera)")
     for r in res.rejected_images:
         lines.append(f"  rejected {r['image']}: {r['reason']}")
     lines += [f"  {name}: RMS {rms:.4f} px" for name, rms in res.image_rms_px.items()]
