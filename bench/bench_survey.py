@@ -84,7 +84,7 @@ def main() -> int:
     except ImportError:
         have_renderer = False
     print(f"survey benchmark: {'rendered images + photopose.detect' if have_renderer else 'SYNTHETIC observations (projected + 0.02 px), no rendering'}")
-    rows = []
+    rows, solver_rows = [], []
     for seed in range(args.seeds):
         images, camera, control, tid, txyz, tcoded, times = (rendered_case if have_renderer else synthetic_case)(seed, args.control)
         n_true = len(tid)
@@ -109,6 +109,14 @@ def main() -> int:
                          float(np.sqrt(np.mean(sig**2))), res.datum["rms_mm"], res.bundle.summary.rms_px, t,
                          res.timing_s["adjust_coded"] + res.timing_s["adjust_final"], times.get("detect", float("nan")), intr_err,
                          len(res.warnings), floor))
+        if seed == 0:
+            # The linear solvers of the adjustment, same block, same run.
+            for solver in ("sparse_schur", "dense_schur", "iterative_schur"):
+                res = survey(images, nominal(camera), control,
+                             options=SurveyOptions(self_calibrate=True, sigma_px=0.02, bundle={"solver": solver}))
+                err, _ = errors(res.field.ids, res.field.xyz, tid, txyz, tcoded)
+                solver_rows.append((solver, res.timing_s["adjust_coded"] + res.timing_s["adjust_final"],
+                                    res.bundle.summary.time_s, res.bundle.summary.n_iterations, rms(err)))
     print(f"{'seed':>4} {'case':<30} {'img':>3} {'pts':>7} {'RMS all':>8} {'coded':>7} {'plain':>7} {'shape':>7} {'σ RMS':>7} "
           f"{'datum':>7} {'floor':>7} {'img px':>7} {'survey s':>8} {'BA s':>6} {'detect s':>8}")
     for r in rows:
@@ -121,6 +129,9 @@ def main() -> int:
         if r[1].startswith("self"):
             e = r[15]
             print(f"  seed {r[0]} self-calibration errors: fx {e['fx']:+.3f} px, cx {e['cx']:+.3f} px, cy {e['cy']:+.3f} px, k1 {e['k1']:+.5f}; warnings {r[16]}")
+    print(f"  seed 0, self-calibrated, by linear solver: {'solver':<16} {'BA s':>6} {'final BA s':>10} {'iterations':>10} {'RMS mm':>8}")
+    for name, t_ba, t_final, iters, e in solver_rows:
+        print(f"  {'':<41} {name:<16} {t_ba:6.2f} {t_final:10.2f} {iters:10d} {e:8.4f}")
     sc = [r for r in rows if r[1].startswith("self")]
     med_rms = float(np.median([r[5] for r in sc]))
     med_t = float(np.median([r[12] for r in sc]))

@@ -111,6 +111,7 @@ def run(args) -> int:
     if res.datum:
         lines.append(f"  datum ({res.datum['method']}, scale {res.datum['scale']:.6f}): RMS {res.datum['rms_mm']:.4f} mm over "
                      f"{len(res.datum['residuals'])} common points")
+        lines.append(f"    {'id':>6} {'dx':>9} {'dy':>9} {'dz':>9} {'d':>9}")
         lines += [f"    {r['id']:>6} {r['dx']:9.4f} {r['dy']:9.4f} {r['dz']:9.4f} {r['d']:9.4f} mm" for r in res.datum["residuals"]]
     if args.self_calibrate:
         lines.append("  camera: " + ", ".join(f"{k} {res.camera[k]:.6g}" for k in ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")))
