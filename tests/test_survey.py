@@ -217,3 +217,9 @@ def test_relative_orientation_picks_the_model_by_the_scene(relief_mm, method):
     assert np.degrees(np.arccos(min(cos, 1.0))) < 0.2
     t = truth.t / np.linalg.norm(truth.t)
     assert np.dot(P1_from_P2.t / np.linalg.norm(P1_from_P2.t), t) > 0.999
+
+
+def test_without_covariance_the_field_has_no_sigma(block):
+    res = survey(block.images, TRUE_CAMERA, block.control, options=SurveyOptions(sigma_px=0.02, bundle={"max_covariance_unknowns": 10}))
+    assert res.field.sigma is None
+    assert any("no covariance" in w for w in res.warnings)

@@ -78,8 +78,9 @@ struct BundleOptions {
   int num_threads = 1;
 
   bool compute_covariance = true;
-  // Covariances are dense (u² for u unknowns); larger blocks get no σ (and a warning).
-  int max_covariance_unknowns = 4000;
+  // Covariances are dense (u² memory, u³ time: ~0.1 s for u = 500, some s for 2500);
+  // larger blocks get no σ (and a warning).
+  int max_covariance_unknowns = 2500;
   // Self-calibration needs geometry (convergent, rolled views). Poor geometry shows as an
   // intrinsic whose σ moves the image by much more than the noise: warn when σ_k's largest
   // effect on an observed image position exceeds this many σ0.

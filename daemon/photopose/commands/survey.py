@@ -79,7 +79,7 @@ def run(args) -> int:
         write_camera(args.camera_out, camera_from_dict(res.camera))
 
     s = res.bundle.summary
-    sig = np.linalg.norm(res.field.sigma, axis=1) if res.field.sigma is not None else np.array([np.nan])
+    sig = np.linalg.norm(res.field.sigma, axis=1) if res.field.sigma is not None else None
     data = {
         "rms_px": s.rms_px,
         "n_images": len(res.W_from_P),
@@ -92,7 +92,8 @@ def run(args) -> int:
         "sigma0_px": s.sigma0_px,
         "images": [{"image": name, "rms_px": rms, **{"W_from_P" if res.frame == "W" else "C_from_P": {"R": res.W_from_P[name].R.tolist(), "t": res.W_from_P[name].t.tolist()}}}
                    for name, rms in res.image_rms_px.items()],
-        "point_sigma_mm": {"rms": float(np.sqrt(np.mean(sig**2))), "median": float(np.median(sig)), "max": float(np.max(sig))},
+        "point_sigma_mm": None if sig is None else {"rms": float(np.sqrt(np.mean(sig**2))), "median": float(np.median(sig)),
+                                                    "max": float(np.max(sig))},
         "datum": res.datum,
         "relative_orientation": res.relative_orientation,
         "outliers": res.outliers,
@@ -107,7 +108,8 @@ def run(args) -> int:
     for r in res.rejected_images:
         lines.append(f"  rejected {r['image']}: {r['reason']}")
     lines += [f"  {name}: RMS {rms:.4f} px" for name, rms in res.image_rms_px.items()]
-    lines.append(f"  point sigma (3D): RMS {data['point_sigma_mm']['rms']:.4f} mm, max {data['point_sigma_mm']['max']:.4f} mm")
+    if sig is not None:
+        lines.append(f"  point sigma (3D): RMS {data['point_sigma_mm']['rms']:.4f} mm, max {data['point_sigma_mm']['max']:.4f} mm")
     if res.datum:
         lines.append(f"  datum ({res.datum['method']}, scale {res.datum['scale']:.6f}): RMS {res.datum['rms_mm']:.4f} mm over "
                      f"{len(res.datum['residuals'])} common points")
