@@ -94,15 +94,16 @@ def test_coverage_sums_to_area_and_centroid_is_truth():
     """A large frontal dot: integrated brightness = ellipse area, centroid = projected centre."""
     scene = one_target(coded=False, radius_mm=10.0, centre=(3.3, -2.1, 0.0))
     pose = scenes.look_at([0.0, 0.0, 1000.0], [0.0, 0.0, 0.0])
-    for blur in (0.0, 0.8):
-        r = render_frame(PINHOLE, pose, scene, peak=1.0, bit_depth=16, blur_sigma_px=blur, **FLAT)
+    # A sharp image needs many samples; under the usual blur the default 2×2 is exact enough.
+    for blur, S, tol_px in ((0.0, 8, 2e-3), (0.8, 2, 1e-4), (0.6, 2, 1e-4)):
+        r = render_frame(PINHOLE, pose, scene, peak=1.0, bit_depth=16, blur_sigma_px=blur, supersample=S, **FLAT)
         img = r.image.astype(np.float64) / 65535
         area_px = math.pi * (10.0 * CAM["fx"] / 1000.0) ** 2
         assert img.sum() == pytest.approx(area_px, rel=2e-4)
         ys, xs = np.mgrid[: img.shape[0], : img.shape[1]]
         cx, cy = (img * xs).sum() / img.sum(), (img * ys).sum() / img.sum()
         t = r.truth["targets"][0]
-        assert abs(cx - t["x"]) < 2e-3 and abs(cy - t["y"]) < 2e-3
+        assert abs(cx - t["x"]) < tol_px and abs(cy - t["y"]) < tol_px
         assert t["radius_px"] == pytest.approx(10.0 * CAM["fx"] / 1000.0, rel=1e-3)
 
 
@@ -226,3 +227,18 @@ def test_rendered_pose_in_truth():
     truth = render_frame(CAM, pose, scene).truth
     assert np.allclose(truth["pose_W_from_P"]["R"], pose.R) and np.allclose(truth["pose_W_from_P"]["t"], pose.t)
     assert np.allclose(truth["pose_W_from_P"]["omega_phi_kappa_deg"], [175, 4, 30])
+
+
+def test_raised_target_hides_the_one_behind():
+    """Seen obliquely, a target on a 30 mm post covers part of its neighbour on the plane:
+    the neighbour is flagged occluded and the image shows the front sticker, not a sum."""
+    codes = scenes.valid_codes(14)
+    scene = scenes.Scene([int(codes[10]), int(codes[20])], [True, True], [[0, 0, 0], [0, 30.0, 30.0]], [[0, 0, 1]] * 2,
+                         [[1, 0, 0]] * 2, 4.0, 1.0, 14)
+    pose = scenes.look_at([100, 700, 700], [0, 15, 15])
+    r = render_frame(CAM, pose, scene, noise=False, peak=0.5, retro_exponent=0.0, flash_falloff=0.0, vignetting=0.0)
+    t = {x["id"]: x for x in r.truth["targets"]}
+    back, front = t[int(codes[10])], t[int(codes[20])]
+    assert back["occluded"] and not back["fully_visible"]
+    assert front["fully_visible"] and not front["occluded"]
+    assert r.image.max() <= round(255 * (0.5 + 0.047 + 0.01)) + 1  # overlapping patterns are not added up

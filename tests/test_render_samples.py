@@ -60,15 +60,19 @@ def test_projected_centres_match_sample_truth(samples, k):
     err = [np.hypot(mine[t["id"]]["x"] - t["x"], mine[t["id"]]["y"] - t["y"]) for t in coded]
     # field.csv has 4 decimals (±0.05 µm): that alone moves a centre by up to ~1.5e-4 px here.
     assert max(err) < 3e-4
-    # Same targets fully visible, except where the pattern ends 0…1 r inside the border: the
-    # samples leave out one at 3.28 r (their margin is unknown), ours is 3 r + 1 px.
+    # Same targets fully visible, except where the pattern ends 0…1 r inside the border (the
+    # samples leave out one at 3.28 r, their margin is unknown; ours is 3 r + 1 px), and where
+    # a raised neighbour's pattern overlaps the ring: the samples draw the overlap but still
+    # list the target (459 behind 1303 in both, 1833 behind 1097 in sample1); ours flags it occluded.
     W, H = cam["width"], cam["height"]
 
     def clear(t):
         return min(t["x"] + 0.5, W - 0.5 - t["x"], t["y"] + 0.5, H - 0.5 - t["y"]) / t["radius_px"] - 3
 
+    behind = {t["id"] for t in r.truth["targets"] if t["occluded_by"]}
+    assert len(behind) <= 2
     ours = {t["id"] for t in r.truth["targets"] if t["fully_visible"] and t["coded"] and not 0 < clear(t) < 1}
-    assert {t["id"] for t in coded} == ours
+    assert {t["id"] for t in coded} - behind == ours
 
 
 def test_rendered_frame_resembles_sample(samples):

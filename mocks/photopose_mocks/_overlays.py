@@ -14,12 +14,14 @@ _SS = 8
 _SHIFT = 4
 
 
-def _raster(poly: np.ndarray, H: int, W: int):
-    """Area coverage of a polygon (K×2 px, pixel centres at integers): (x0, y0, cov) or None."""
-    x0 = max(int(math.floor(poly[:, 0].min() + 0.5)), 0)
-    y0 = max(int(math.floor(poly[:, 1].min() + 0.5)), 0)
-    x1 = min(int(math.floor(poly[:, 0].max() + 0.5)), W - 1)
-    y1 = min(int(math.floor(poly[:, 1].max() + 0.5)), H - 1)
+def _raster(poly: np.ndarray, H: int, W: int, sigma_px: float):
+    """Area coverage of a polygon (K×2 px, pixel centres at integers), and the same blurred
+    by the optics: (x0, y0, cov, blurred) over a patch with room for the blur, or None."""
+    pad = int(math.ceil(3.5 * sigma_px)) + 1
+    x0 = max(int(math.floor(poly[:, 0].min() + 0.5)) - pad, 0)
+    y0 = max(int(math.floor(poly[:, 1].min() + 0.5)) - pad, 0)
+    x1 = min(int(math.floor(poly[:, 0].max() + 0.5)) + pad, W - 1)
+    y1 = min(int(math.floor(poly[:, 1].max() + 0.5)) + pad, H - 1)
     if x1 < x0 or y1 < y0:
         return None
     h, w = y1 - y0 + 1, x1 - x0 + 1
@@ -28,7 +30,8 @@ def _raster(poly: np.ndarray, H: int, W: int):
     pts = ((poly - [x0 - 0.5, y0 - 0.5]) * _SS - 0.5) * (1 << _SHIFT)
     cv2.fillPoly(canvas, [np.round(pts).astype(np.int32)], 255, lineType=cv2.LINE_8, shift=_SHIFT)
     cov = cv2.resize(canvas.astype(np.float32) / 255.0, (w, h), interpolation=cv2.INTER_AREA)
-    return x0, y0, cov
+    blurred = cv2.GaussianBlur(cov, (0, 0), sigma_px, borderType=cv2.BORDER_CONSTANT) if sigma_px > 0 else cov
+    return x0, y0, cov, blurred
 
 
 def _rect(centre, length, width, angle):
@@ -121,15 +124,15 @@ def draw(signal: np.ndarray, frame, rng: np.random.Generator, records: list, sup
     hidden, overlaid, truth = {}, {}, []
 
     def add(kind, poly, level, flags, replace=False):
-        r = _raster(poly, H, W)
+        r = _raster(poly, H, W, opts.blur_sigma_px)
         if r is None:
             return
-        x0, y0, cov = r
+        x0, y0, cov, blurred = r
         h, w = cov.shape
         view = signal[y0:y0 + h, x0:x0 + w]
         if replace:
-            view *= 1 - cov
-        view += np.float32(level) * cov
+            view *= 1 - blurred
+        view += np.float32(level) * blurred
         for i in touch.touched(x0, y0, cov):
             flags[i] = True
         truth.append({"kind": kind, "polygon": np.asarray(poly, dtype=float).round(3).tolist(), "level": float(level)})

@@ -112,7 +112,7 @@ class CameraModel:
         x, y = xd.copy(), yd.copy()
         k1, k2, k3, p1, p2 = p["k1"], p["k2"], p["k3"], p["p1"], p["p2"]
         # Newton on the distortion map; converges to ~1e-15 in a few steps inside the frame.
-        for _ in range(6):
+        for _ in range(10):
             r2 = x * x + y * y
             radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
             dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
@@ -123,8 +123,10 @@ class CameraModel:
             c = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
             d = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
             det = a * d - b * c
-            x = x - (d * fx_ - b * fy_) / det
-            y = y - (a * fy_ - c * fx_) / det
+            dx_, dy_ = (d * fx_ - b * fy_) / det, (a * fy_ - c * fx_) / det
+            x, y = x - dx_, y - dy_
+            if np.nanmax(np.abs(dx_) + np.abs(dy_), initial=0.0) < 1e-15:
+                break
         return np.stack([x, y], axis=-1)
 
     # --- australis ------------------------------------------------------------------------

@@ -32,7 +32,7 @@ class RenderOptions:
     """Every option of render_frame, with its default. Levels are fractions of full scale
     at gain 1 (0.85 ≈ 217 DN in 8 bits)."""
 
-    supersample: int = 8  # S: S×S samples in every pixel that an edge crosses
+    supersample: int = 2  # S: S×S samples in every pixel near an edge, each integrated over its cell
     blur_sigma_px: float = 0.72  # Gaussian optical blur (on top of the pixel's own area)
     peak: float = 0.85  # plateau of a nominal target: head-on, on the optical axis (at reference_distance_mm)
     reference_distance_mm: float = 1100.0
@@ -156,6 +156,61 @@ def _pattern(a, b, coded: bool, bits_arr: np.ndarray):
     return value
 
 
+def _phi(z):
+    """Standard normal CDF, vectorised (Abramowitz & Stegun 7.1.26: |error| < 1.5e-7)."""
+    x = np.abs(z) * (1 / math.sqrt(2))
+    t = 1 / (1 + 0.3275911 * x)
+    poly = t * (0.254829592 + t * (-0.284496736 + t * (1.421413741 + t * (-1.453152027 + t * 1.061405429))))
+    half_erfc = 0.5 * poly * np.exp(-x * x)
+    return np.where(z >= 0, 1 - half_erfc, half_erfc)
+
+
+def _blurred_pattern(a, b, jac, sigma_px: float, coded: bool, bits_arr):
+    """Reflectance at sub-pixel samples after a Gaussian blur of σ = sigma_px, with every
+    edge taken as locally straight: a step at signed distance d (px, positive inside)
+    becomes Φ(d/σ); a band between parallel edges Φ(d₁/σ) + Φ(d₂/σ) − 1; a sector corner
+    (radial edge ⟂ arc) the product, exact for a separable Gaussian. Distances go from face
+    units to pixels through the local Jacobian `jac` = ∂(a, b)/∂(x, y).
+
+    Blurring before the pixel integration (as the optics do) instead of blurring pixel
+    values afterwards matters: box-sampling a sharp dot leaves a ~1e-3 px centroid bias that
+    a later discrete blur cannot remove; the optics' blur removes it."""
+    ax, ay, bx, by = jac
+    rho = np.sqrt(a * a + b * b) + 1e-12
+    inv_sigma = 1.0 / sigma_px
+
+    def px_dist(dist_face, na, nb):
+        g = np.hypot(ax * na + bx * nb, ay * na + by * nb)  # face units per px along the normal
+        return dist_face / np.maximum(g, 1e-12)
+
+    na, nb = a / rho, b / rho
+    ppf = px_dist(1.0, na, nb)  # px per face unit, radially
+    # A blurred circle of radius R px is the straight-edge profile moved inwards by σ²/2R
+    # (outwards for the concave inner edge of the ring), which keeps its integral πR².
+    s2 = 0.5 * sigma_px * sigma_px / ppf
+    value = _phi(((1.0 - rho) * ppf - s2) * inv_sigma)
+    if coded:
+        band = _phi(((rho - 2.0) * ppf + s2 / 2.0) * inv_sigma) + _phi(((3.0 - rho) * ppf - s2 / 3.0) * inv_sigma) - 1.0
+        ring = band > 1e-7
+        if ring.any():
+            n = len(bits_arr)
+            step = 2 * np.pi / n
+            a_r, b_r, rho_r = a[ring], b[ring], rho[ring]
+            axr, ayr, bxr, byr = (np.broadcast_to(j, a.shape)[ring] for j in jac)
+            t = np.mod(np.arctan2(b_r, a_r), 2 * np.pi) / step  # from u towards v: counter-clockwise on the face
+            k = np.floor(t).astype(np.int64) % n
+            frac = t - np.floor(t)
+            to_end = frac >= 0.5
+            nbr = np.where(to_end, (k + 1) % n, (k - 1) % n)
+            theta_b = np.where(to_end, k + 1, k) * step
+            dist = rho_r * np.sin(np.where(to_end, 1.0 - frac, frac) * step)  # to the nearest radial edge
+            sn, cs = -np.sin(theta_b), np.cos(theta_b)
+            g = np.hypot(axr * sn + bxr * cs, ayr * sn + byr * cs)
+            w = _phi(dist / np.maximum(g, 1e-12) * inv_sigma)
+            value[ring] += band[ring] * (bits_arr[k] * w + bits_arr[nbr] * (1.0 - w))
+    return value
+
+
 class _Frame:
     """Geometry shared by the drawing steps of one frame."""
 
@@ -183,10 +238,14 @@ def _target_patch(frame: _Frame, C, n, u, v, r, coded, bits_arr, outer_units):
     rim_px = cam.project(rim)
     if not np.isfinite(rim_px).all():
         return None
-    x0 = max(int(math.floor(rim_px[:, 0].min())) - 2, 0)
-    y0 = max(int(math.floor(rim_px[:, 1].min())) - 2, 0)
-    x1 = min(int(math.ceil(rim_px[:, 0].max())) + 2, frame.W - 1)
-    y1 = min(int(math.ceil(rim_px[:, 1].max())) + 2, frame.H - 1)
+    S = opts.supersample
+    # The blur acts on the continuous image, convolved with the sample's own cell.
+    sigma = math.sqrt(opts.blur_sigma_px ** 2 + 1.0 / (12 * S * S))
+    m = int(math.ceil(3.5 * sigma))  # the blurred pattern reaches 3.5σ beyond its edges
+    x0 = max(int(math.floor(rim_px[:, 0].min())) - m - 2, 0)
+    y0 = max(int(math.floor(rim_px[:, 1].min())) - m - 2, 0)
+    x1 = min(int(math.ceil(rim_px[:, 0].max())) + m + 2, frame.W - 1)
+    y1 = min(int(math.ceil(rim_px[:, 1].max())) + m + 2, frame.H - 1)
     if x1 < x0 or y1 < y0:
         return None
     # Pixel corners (x − ½, y − ½) → rays → the target's plane → face coordinates (a, b) / r.
@@ -206,27 +265,65 @@ def _target_patch(frame: _Frame, C, n, u, v, r, coded, bits_arr, outer_units):
     c00, c01, c10, c11 = corner[:-1, :-1], corner[:-1, 1:], corner[1:, :-1], corner[1:, 1:]
     edge = (c00 != c01) | (c00 != c10) | (c00 != c11)
     cov = c00.copy()
-    radius_px = (rim_px - rim_px.mean(0)).__abs__().max() / outer_units
+    radius_px = np.abs(rim_px - rim_px.mean(0)).max() / outer_units
     if radius_px < 2.0:
         edge[:] = True  # a tiny target may fall between corners: sample every pixel
     else:
-        edge = cv2.dilate(edge.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        edge = cv2.dilate(edge.astype(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8)).astype(bool)
     py, px = np.nonzero(edge)
     if len(py):
-        S = opts.supersample
-        f = (np.arange(S) + 0.5) / S
+        f = ((np.arange(S) + 0.5) / S).astype(np.float32)
         fy, fx = (g.ravel()[None, :] for g in np.meshgrid(f, f, indexing="ij"))
 
         def interp(G):
             g00, g01, g10, g11 = (G[py + dy, px + dx][:, None] for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)))
             return g00 + (g01 - g00) * fx + (g10 - g00) * fy + (g11 - g10 - g01 + g00) * (fx * fy)
 
-        cov[py, px] = _pattern(interp(A), interp(B), coded, bits_arr).mean(axis=1)
+        def d_dx(G):
+            return 0.5 * (G[py, px + 1] - G[py, px] + G[py + 1, px + 1] - G[py + 1, px])[:, None]
+
+        def d_dy(G):
+            return 0.5 * (G[py + 1, px] - G[py, px] + G[py + 1, px + 1] - G[py, px + 1])[:, None]
+
+        # float32 from here: face coordinates to ~1e-7 r are plenty for coverage, twice as fast.
+        A32, B32 = A.astype(np.float32), B.astype(np.float32)
+        jac = (d_dx(A32), d_dy(A32), d_dx(B32), d_dy(B32))
+        cov[py, px] = _blurred_pattern(interp(A32), interp(B32), jac, sigma, coded, bits_arr).mean(axis=1)
     rho2 = A * A + B * B
     inside = rho2 < outer_units * outer_units
-    support = inside[:-1, :-1] | inside[:-1, 1:] | inside[1:, :-1] | inside[1:, 1:]
+    support = inside[:-1, :-1] | inside[:-1, 1:] | inside[1:, :-1] | inside[1:, 1:]  # touches the pattern
+    Ac = 0.25 * (A[:-1, :-1] + A[:-1, 1:] + A[1:, :-1] + A[1:, 1:])
+    Bc = 0.25 * (B[:-1, :-1] + B[:-1, 1:] + B[1:, :-1] + B[1:, 1:])
+    rho_c = np.sqrt(Ac * Ac + Bc * Bc)
+    core = rho_c < outer_units  # pixel centre on the pattern
+
+    def sticker():
+        """Blurred coverage of the whole sticker (ρ < outer), at pixel centres: what this
+        target hides of a target behind it."""
+        scale = np.hypot(A[:-1, 1:] - A[:-1, :-1], B[:-1, 1:] - B[:-1, :-1])  # face units per px, roughly
+        return _phi((outer_units - rho_c) / np.maximum(scale, 1e-12) / sigma).astype(np.float32)
+
     assert cov.shape == (h, w)
-    return x0, y0, cov, support
+    return x0, y0, cov, support, core, sticker
+
+
+def _hidden_by_targets(core_of: dict, dist: np.ndarray) -> list:
+    """(far, near) index pairs: a nearer target's pattern overlaps the farther one's
+    (pixel centres on both)."""
+    idx = list(core_of)
+    if len(idx) < 2:
+        return []
+    box = np.array([[x0, y0, x0 + c.shape[1], y0 + c.shape[0]] for x0, y0, c in (core_of[i] for i in idx)])
+    overlap = (box[:, None, :2] < box[None, :, 2:]).all(-1) & (box[None, :, :2] < box[:, None, 2:]).all(-1)
+    hidden = []
+    for a, b in zip(*np.nonzero(np.triu(overlap, 1))):
+        i, j = idx[a], idx[b]
+        (ix, iy, ic), (jx, jy, jc) = core_of[i], core_of[j]
+        x0, y0 = max(ix, jx), max(iy, jy)
+        x1, y1 = min(ix + ic.shape[1], jx + jc.shape[1]), min(iy + ic.shape[0], jy + jc.shape[0])
+        if x1 > x0 and y1 > y0 and (ic[y0 - iy:y1 - iy, x0 - ix:x1 - ix] & jc[y0 - jy:y1 - jy, x0 - jx:x1 - jx]).any():
+            hidden.append((i, j) if dist[i] > dist[j] else (j, i))
+    return hidden
 
 
 def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **options) -> Rendered:
@@ -251,16 +348,16 @@ def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **optio
     centre_px = cam.project(C)
 
     signal = np.zeros((H, W), np.float32)
-    support_of = {}
+    support_of, core_of = {}, {}
     records = []
-    for i in range(len(scene)):
+    for i in np.argsort(-dist):  # far to near, so a raised target hides what is behind it
         if C[i, 2] <= 0 or cos_inc[i] <= 0 or not np.isfinite(centre_px[i]).all():
             continue
         bits_arr = code_bits(scene.ids[i], scene.bits).astype(np.float32) if scene.coded[i] else None
         patch = _target_patch(frame, C[i], N[i], U[i], V[i], scene.radius_mm[i], bool(scene.coded[i]), bits_arr, outer[i])
         if patch is None:
             continue
-        x0, y0, cov, support = patch
+        x0, y0, cov, support, core, sticker = patch
         inc_deg = math.degrees(math.acos(min(1.0, cos_inc[i])))
         level = opts.peak * scene.reflectivity[i]
         level *= cos_inc[i] ** opts.retro_exponent if inc_deg < opts.retro_cutoff_deg else 0.0
@@ -271,8 +368,12 @@ def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **optio
         # not move the centroid away from the truth (see docs/renderer.md).
         level *= (1 - opts.flash_falloff * rr) * (1 - opts.vignetting * rr)
         h, w = cov.shape
-        signal[y0:y0 + h, x0:x0 + w] += (level * cov).astype(np.float32)
+        view = signal[y0:y0 + h, x0:x0 + w]
+        if view.any():
+            view *= 1 - sticker()
+        view += (level * cov).astype(np.float32)
         support_of[i] = (x0, y0, support)
+        core_of[i] = (x0, y0, core)
         ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
         dot_rim = cam.project(C[i] + scene.radius_mm[i] * (np.cos(ang)[:, None] * U[i] + np.sin(ang)[:, None] * V[i]))
         out_rim = cam.project(C[i] + outer[i] * scene.radius_mm[i] * (np.cos(ang)[:, None] * U[i] + np.sin(ang)[:, None] * V[i]))
@@ -289,16 +390,19 @@ def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **optio
     signal += (opts.background + sx * (np.arange(W) / W - 0.5)).astype(np.float32)[None, :]
     signal += (sy * (np.arange(H) / H - 0.5)).astype(np.float32)[:, None]
     hidden, overlaid, overlay_truth = _overlays.draw(signal, frame, rng, records, support_of, opts)
+    behind = {}
+    for far, near in _hidden_by_targets(core_of, dist):
+        behind.setdefault(far, []).append(int(scene.ids[near]))
+    records.sort(key=lambda rec: rec["index"])
 
-    if opts.blur_sigma_px > 0:
-        signal = cv2.GaussianBlur(signal, (0, 0), opts.blur_sigma_px, borderType=cv2.BORDER_REFLECT)
     image = _sensor(signal, rng, opts)
 
     max_dn = 2 ** opts.bit_depth - 1
     targets = []
     for rec in records:
         i = rec.pop("index")
-        rec["occluded"] = bool(hidden.get(i, False))
+        rec["occluded_by"] = sorted(behind.get(i, []))
+        rec["occluded"] = bool(hidden.get(i, False)) or bool(rec["occluded_by"])
         rec["overlaid"] = bool(overlaid.get(i, False))
         rec["fully_visible"] = rec["in_frame"] and not rec["occluded"] and not rec["overlaid"]
         rec["peak_dn"] = rec.pop("level") * opts.gain * max_dn
