@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import cv2
@@ -228,6 +229,37 @@ class _Frame:
         return (d * d).sum(-1)
 
 
+_TILE = 64
+_ray_tiles: OrderedDict = OrderedDict()  # camera key → {(tile_y, tile_x): rays}
+
+
+def _corner_rays(cam: CameraModel, x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
+    """Rays (X/Z, Y/Z) of the pixel corners (x − ½, y − ½) for x in x0…x1+1, y in y0…y1+1.
+
+    The inverse camera map costs several Newton steps per point, so it is computed once per
+    camera in tiles of 64×64 corners on first use and kept (a few cameras, ≤ 80 MB each):
+    frames after the first reuse it."""
+    key = (cam.model, cam.width, cam.height, tuple(sorted(cam.p.items())))
+    tiles = _ray_tiles.get(key)
+    if tiles is None:
+        tiles = _ray_tiles[key] = {}
+        while len(_ray_tiles) > 3:
+            _ray_tiles.popitem(last=False)
+    else:
+        _ray_tiles.move_to_end(key)
+    out = np.empty((y1 - y0 + 2, x1 - x0 + 2, 2))
+    for ty in range(y0 // _TILE, (y1 + 1) // _TILE + 1):
+        for tx in range(x0 // _TILE, (x1 + 1) // _TILE + 1):
+            tile = tiles.get((ty, tx))
+            if tile is None:
+                gx, gy = np.meshgrid(np.arange(tx * _TILE, (tx + 1) * _TILE) - 0.5, np.arange(ty * _TILE, (ty + 1) * _TILE) - 0.5)
+                tile = tiles[(ty, tx)] = cam.rays(np.stack([gx, gy], axis=-1))
+            ya, yb = max(y0, ty * _TILE), min(y1 + 2, (ty + 1) * _TILE)
+            xa, xb = max(x0, tx * _TILE), min(x1 + 2, (tx + 1) * _TILE)
+            out[ya - y0:yb - y0, xa - x0:xb - x0] = tile[ya - ty * _TILE:yb - ty * _TILE, xa - tx * _TILE:xb - tx * _TILE]
+    return out
+
+
 def _target_patch(frame: _Frame, C, n, u, v, r, coded, bits_arr, outer_units):
     """Coverage of one target over its bounding patch: (x0, y0, coverage, support) or None."""
     cam, opts = frame.cam, frame.opts
@@ -249,8 +281,7 @@ def _target_patch(frame: _Frame, C, n, u, v, r, coded, bits_arr, outer_units):
     if x1 < x0 or y1 < y0:
         return None
     # Pixel corners (x − ½, y − ½) → rays → the target's plane → face coordinates (a, b) / r.
-    gx, gy = np.meshgrid(np.arange(x0, x1 + 2) - 0.5, np.arange(y0, y1 + 2) - 0.5)
-    xn = cam.rays(np.stack([gx, gy], axis=-1))
+    xn = _corner_rays(cam, x0, y0, x1, y1)
     d = np.concatenate([xn, np.ones(xn.shape[:-1] + (1,))], axis=-1)
     with np.errstate(divide="ignore", invalid="ignore"):
         s = (n @ C) / (d @ n)
