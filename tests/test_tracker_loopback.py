@@ -23,7 +23,8 @@ from photopose.drivers.tracker import (
     TrackerError,
     open_tracker,
 )
-from photopose_mocks.tracker import ASCII_MALFORMED, MockTracker, tracker_sigma_mm
+from photopose_mocks.scenes import tracker_sigma_mm
+from photopose_mocks.tracker import ASCII_MALFORMED, MockTracker
 
 FAST = dict(backoff_min_s=0.02, backoff_max_s=0.1)
 
@@ -81,7 +82,7 @@ def pty_pair(tmp_path):
 def test_noise_statistics_follow_the_tracker_spec(arun):
     truth = np.array([4000.0, 3000.0, 0.0])  # 5 m from the station: σ = 15 + 30 µm
     expected_sigma = 0.045
-    assert float(tracker_sigma_mm(5000.0)) == pytest.approx(expected_sigma)
+    assert tracker_sigma_mm(truth, (0, 0, 0))[0] == pytest.approx(expected_sigma)
 
     async def scenario():
         mock = MockTracker(targets={"T": truth}, seed=3)

@@ -2,9 +2,9 @@
 emScon TPI subset (photopose.drivers.emscon) over TCP on 127.0.0.1, and the ASCII protocol on
 a serial device (one end of a `socat` pty pair), with faults on demand.
 
-Measurements carry the tracker's noise: each coordinate gets Gaussian noise with
-σ = 15 µm + 6 µm/m × distance from the tracker station (`tracker_sigma_mm`), and the reported
-σ is that value. Faults: `latency_s`, `break_beam()` / `restore_beam()` (events, then
+Measurements carry the tracker's noise of the simulated cell (photopose_mocks.scenes
+`measure_with_tracker`): each coordinate gets Gaussian noise with σ = 15 µm + 6 µm/m ×
+distance from the tracker station, and the reported σ is that value. Faults: `latency_s`, `break_beam()` / `restore_beam()` (events, then
 measurements refused), `fragment_bytes` (every write split into small chunks),
 `inject_malformed(kind)`, `drop_connections()`.
 
@@ -29,6 +29,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from photopose.drivers import emscon
+from photopose_mocks import scenes
 from photopose.drivers.tracker import (
     MAX_LINE,
     NAME_RE,
@@ -45,15 +46,8 @@ from photopose.drivers.tracker import (
     format_point,
 )
 
-TRACKER_SIGMA_CONST_MM = 0.015
-TRACKER_SIGMA_PER_M_MM = 0.006
 ASCII_MALFORMED = ("checksum", "garbage", "oversized", "truncated", "field")
 EMSCON_MALFORMED = ("oversized", "unknown", "bad_size")
-
-
-def tracker_sigma_mm(distance_mm) -> np.ndarray:
-    """1-σ per coordinate (mm) of the simulated tracker at a distance (mm): 15 µm + 6 µm/m."""
-    return TRACKER_SIGMA_CONST_MM + TRACKER_SIGMA_PER_M_MM * np.asarray(distance_mm, dtype=np.float64) / 1000.0
 
 
 class MockTracker:
@@ -91,8 +85,8 @@ class MockTracker:
     def measure_xyz(self, name: str) -> tuple[np.ndarray, float]:
         """A noisy measurement of target `name` and its σ per coordinate (mm)."""
         truth = self.true_position(name)
-        sigma = float(tracker_sigma_mm(np.linalg.norm(truth - self.station)))
-        noisy = truth + self.rng.standard_normal(3) * sigma if self.noise else truth.copy()
+        sigma = float(scenes.tracker_sigma_mm(truth, self.station)[0])
+        noisy = scenes.measure_with_tracker(truth, self.station, self.rng)[0] if self.noise else truth.copy()
         return noisy, sigma
 
     def device_time_s(self) -> float:
