@@ -1,0 +1,79 @@
+"""The ``aravis`` frame source: a GigE Vision camera through the C++ driver (drivers/aravis/).
+
+The camera is opened by its IPv4 address, never by discovery (which broadcasts on every
+interface). Images view the driver's buffers without a copy; see ``Frame``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from photopose.drivers.camera import _REQUIRED, CameraError, Frame, FrameSource, _positive
+
+
+def _roi(kind: str, name: str, value: Any) -> list[int]:
+    if isinstance(value, str):
+        value = value.split(",")
+    try:
+        roi = [int(v) for v in value]
+    except (TypeError, ValueError):
+        roi = []
+    if len(roi) != 4:
+        raise ValueError(f"{kind} source: setting '{name}' must be x,y,width,height, got {value!r}")
+    return roi
+
+
+class AravisSource(FrameSource):
+    kind = "aravis"
+    SETTINGS = {
+        "address": (str, _REQUIRED),  # the camera's IPv4 address
+        "serial": (str, ""),  # if given, the camera must report this serial number
+        "interface_address": (str, ""),  # local address facing the camera; "" = routed
+        "pixel_format": (("Mono8", "Mono12", "Mono16"), "Mono8"),
+        "exposure_us": (_positive, None),
+        "gain": (float, None),
+        "frame_rate_hz": (_positive, None),  # free run only
+        "roi": (_roi, None),  # x, y, width, height
+        "packet_size": (int, 0),  # GVSP packet bytes; 0 keeps the camera's
+        "trigger": (("software", "free_run", "line"), "software"),
+        "trigger_line": (str, "Line1"),
+        "trigger_edge": (("rising", "falling"), "rising"),
+        "n_buffers": (int, 8),
+        "reconnect_min_s": (_positive, 0.2),
+        "reconnect_max_s": (_positive, 5.0),
+    }
+
+    def __init__(self, **settings: Any):
+        super().__init__(**settings)
+        from photopose import _core
+
+        s = {k: v for k, v in self.settings.items() if v is not None}
+        self._link_error = _core.AravisLinkError
+        self._camera = _core.AravisCamera(**s)  # checks the settings (ValueError)
+
+    def open(self) -> None:
+        try:
+            self._camera.open()
+        except self._link_error as e:
+            raise CameraError(str(e)) from None
+
+    def close(self) -> None:
+        self._camera.close()
+
+    def grab(self, timeout_s: float = 1.0) -> Frame:
+        try:
+            f = self._camera.grab(timeout_s)
+        except self._link_error as e:
+            raise CameraError(str(e)) from None
+        info = {"device_timestamp_ns": f.device_timestamp_ns, "handed_ns": f.handed_ns}
+        return Frame(f.image, f.frame_id, f.timestamp_ns, f.status, info)
+
+    def stats(self) -> dict:
+        return {**self._camera.stats(), "connected": self._camera.connected}
+
+    def info(self) -> dict:
+        """The camera's identity and settings as read back (raises CameraError if not connected)."""
+        try:
+            return self._camera.info()
+        except self._link_error as e:
+            raise CameraError(str(e)) from None

@@ -1,0 +1,129 @@
+/* photopose-mock-gige: a GigE Vision camera on a loopback address serving image files.
+ *
+ *   photopose-mock-gige [--address 127.0.0.1] [--serial PP0001] [--trigger-rate HZ] FILE...
+ *
+ * Built on Aravis's own fake GV camera (arv_gv_fake_camera_new), so clients talk real
+ * GVCP/GVSP over UDP. Each frame sent (free run or per trigger) is the next file, in the
+ * order given, cycling. The sensor is the files' size (all must match); a region of
+ * interest crops it. Mono8 and Mono16 are served: an 8-bit file asked for as Mono16 is
+ * shifted up 8 bits, a 16-bit file asked for as Mono8 keeps its high byte. Exposure and
+ * gain are accepted and read back but do not change the pixels, so tests can compare
+ * frames with the files exactly. Prints "ready ADDRESS WIDTHxHEIGHT" when listening and
+ * exits cleanly on SIGINT/SIGTERM.
+ */
+#include <arv.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "images.h"
+
+typedef struct {
+  MockImage* images;
+  int n_images;
+  int next;
+  ArvFakeCamera* camera;
+} Served;
+
+/* Called by the fake camera's thread for every frame, under its fill-pattern mutex. */
+static void fill(ArvBuffer* buffer, void* data, guint32 exposure_time_us, guint32 gain, ArvPixelFormat pixel_format) {
+  Served* served = data;
+  const MockImage* im = &served->images[served->next];
+  served->next = (served->next + 1) % served->n_images;
+
+  guint32 width = arv_buffer_get_image_width(buffer), height = arv_buffer_get_image_height(buffer);
+  guint32 x0 = arv_buffer_get_image_x(buffer), y0 = arv_buffer_get_image_y(buffer);
+  int out_bytes = pixel_format == ARV_PIXEL_FORMAT_MONO_16 ? 2 : 1;
+  /* The fake sends payload bytes from the buffer; never write past them. */
+  size_t payload = arv_fake_camera_get_payload(served->camera);
+  if ((size_t)width * height * out_bytes > payload || x0 + width > im->width || y0 + height > im->height) {
+    fprintf(stderr, "photopose-mock-gige: frame %ux%u+%u+%u does not fit (payload %zu)\n", width, height, x0, y0, payload);
+    return;
+  }
+  guint8* out = (guint8*)arv_buffer_get_data(buffer, NULL);
+  for (guint32 y = 0; y < height; y++) {
+    for (guint32 x = 0; x < width; x++) {
+      size_t src = (size_t)(y0 + y) * im->width + x0 + x, dst = (size_t)y * width + x;
+      guint16 v = im->bits == 16 ? ((const guint16*)im->data)[src] : (guint16)(im->data[src] << 8);
+      if (out_bytes == 2)
+        memcpy(out + 2 * dst, &v, 2); /* GVSP Mono16 is little-endian, as is this host */
+      else
+        out[dst] = (guint8)(v >> 8);
+    }
+  }
+}
+
+static volatile sig_atomic_t stop = 0;
+static void on_signal(int sig) { stop = 1; }
+
+static void usage(void) {
+  fprintf(stderr, "usage: photopose-mock-gige [--address A] [--serial S] [--trigger-rate HZ] FILE...\n");
+  exit(2);
+}
+
+int main(int argc, char** argv) {
+  const char* address = "127.0.0.1";
+  const char* serial = "PP0001";
+  double trigger_rate_hz = 500.0;
+  int first = 1;
+  for (; first < argc && strncmp(argv[first], "--", 2) == 0; first += 2) {
+    if (first + 1 >= argc) usage();
+    if (strcmp(argv[first], "--address") == 0)
+      address = argv[first + 1];
+    else if (strcmp(argv[first], "--serial") == 0)
+      serial = argv[first + 1];
+    else if (strcmp(argv[first], "--trigger-rate") == 0)
+      trigger_rate_hz = atof(argv[first + 1]);
+    else
+      usage();
+  }
+  if (first >= argc || trigger_rate_hz <= 0) usage();
+
+  Served served = {.n_images = argc - first, .next = 0};
+  served.images = calloc(served.n_images, sizeof(MockImage));
+  for (int i = 0; i < served.n_images; i++) {
+    char error[512];
+    if (mock_image_load(argv[first + i], &served.images[i], error, sizeof error) != 0) {
+      fprintf(stderr, "photopose-mock-gige: %s\n", error);
+      return 2;
+    }
+    if (served.images[i].width != served.images[0].width || served.images[i].height != served.images[0].height ||
+        served.images[i].bits != served.images[0].bits) {
+      fprintf(stderr, "photopose-mock-gige: %s: size or depth differs from %s\n", argv[first + i], argv[first]);
+      return 2;
+    }
+  }
+  const MockImage* im0 = &served.images[0];
+
+  ArvGvFakeCamera* gv = arv_gv_fake_camera_new(address, serial);
+  if (!gv || !arv_gv_fake_camera_is_running(gv)) {
+    fprintf(stderr, "photopose-mock-gige: cannot listen on %s (no interface with that address, or port 3956 busy)\n", address);
+    return 1;
+  }
+  ArvFakeCamera* camera = arv_gv_fake_camera_get_fake_camera(gv);
+  served.camera = camera;
+  arv_fake_camera_write_register(camera, ARV_FAKE_CAMERA_REGISTER_SENSOR_WIDTH, im0->width);
+  arv_fake_camera_write_register(camera, ARV_FAKE_CAMERA_REGISTER_SENSOR_HEIGHT, im0->height);
+  arv_fake_camera_write_register(camera, ARV_FAKE_CAMERA_REGISTER_WIDTH, im0->width);
+  arv_fake_camera_write_register(camera, ARV_FAKE_CAMERA_REGISTER_HEIGHT, im0->height);
+  arv_fake_camera_write_register(camera, ARV_FAKE_CAMERA_REGISTER_PIXEL_FORMAT,
+                                 im0->bits == 16 ? ARV_PIXEL_FORMAT_MONO_16 : ARV_PIXEL_FORMAT_MONO_8);
+  arv_fake_camera_set_trigger_frequency(camera, trigger_rate_hz);
+  arv_fake_camera_set_fill_pattern(camera, fill, &served);
+
+  struct sigaction sa;
+  memset(&sa, 0, sizeof sa);
+  sa.sa_handler = on_signal;
+  sigaction(SIGINT, &sa, NULL);
+  sigaction(SIGTERM, &sa, NULL);
+  printf("ready %s %ux%u\n", address, im0->width, im0->height);
+  fflush(stdout);
+  while (!stop) usleep(20000);
+
+  g_object_unref(gv); /* joins the camera's thread before the images go */
+  for (int i = 0; i < served.n_images; i++) mock_image_free(&served.images[i]);
+  free(served.images);
+  return 0;
+}
