@@ -49,7 +49,7 @@ double OptionalNumber(const py::object& value) { return value.is_none() ? NAN : 
 }  // namespace
 
 PHOTOPOSE_BINDING(aravis, 60) {
-  static py::exception<LinkError> link_error(m, "AravisLinkError", PyExc_RuntimeError);
+  py::register_exception<LinkError>(m, "AravisLinkError", PyExc_RuntimeError);
 
   py::class_<Frame>(m, "AravisFrame", "One grab of the aravis driver; `image` only when status is 'ok'.")
       .def_property_readonly("status", [](const Frame& f) { return ToString(f.status); })

@@ -3,6 +3,7 @@
 
 #include <stdexcept>
 
+#include "aravis/gvcp.h"
 #include "aravis/options.h"
 
 using namespace photopose::aravis;
@@ -56,9 +57,8 @@ TEST(AravisOptions, PixelFormats) {
 // Checked against the real enum, so a change in Aravis's numbering fails here.
 TEST(AravisStatus, OnlySuccessIsAGoodFrame) {
   EXPECT_EQ(StatusFromArvBuffer(ARV_BUFFER_STATUS_SUCCESS), FrameStatus::kOk);
-  EXPECT_EQ(StatusFromArvBuffer(ARV_BUFFER_STATUS_TIMEOUT), FrameStatus::kTimeout);
   EXPECT_EQ(StatusFromArvBuffer(ARV_BUFFER_STATUS_ABORTED), FrameStatus::kAborted);
-  for (int s : {ARV_BUFFER_STATUS_UNKNOWN, ARV_BUFFER_STATUS_CLEARED, ARV_BUFFER_STATUS_MISSING_PACKETS,
+  for (int s : {ARV_BUFFER_STATUS_UNKNOWN, ARV_BUFFER_STATUS_CLEARED, ARV_BUFFER_STATUS_TIMEOUT, ARV_BUFFER_STATUS_MISSING_PACKETS,
                 ARV_BUFFER_STATUS_WRONG_PACKET_ID, ARV_BUFFER_STATUS_SIZE_MISMATCH, ARV_BUFFER_STATUS_FILLING})
     EXPECT_EQ(StatusFromArvBuffer(s), FrameStatus::kIncomplete) << s;
 }
@@ -73,4 +73,20 @@ TEST(AravisBackoff, DoublesUpToTheCapAndResets) {
   EXPECT_EQ(b.attempts(), 5);
   b.Reset();
   EXPECT_DOUBLE_EQ(b.NextDelay(), 0.2);
+}
+
+TEST(Gvcp, DiscoveryCommandAndAck) {
+  auto cmd = GvcpDiscoveryCommand(0x1234);
+  const uint8_t expected[8] = {0x42, 0x01, 0x00, 0x02, 0x00, 0x00, 0x12, 0x34};
+  for (int i = 0; i < 8; ++i) EXPECT_EQ(cmd[i], expected[i]) << i;
+  const uint8_t ack[12] = {0x00, 0x00, 0x00, 0x03, 0x00, 0xf8, 0x12, 0x34, 0, 0, 0, 0};
+  EXPECT_TRUE(IsGvcpDiscoveryAck(ack, sizeof ack, 0x1234));
+  EXPECT_FALSE(IsGvcpDiscoveryAck(ack, sizeof ack, 0x1235));  // another request's answer
+  EXPECT_FALSE(IsGvcpDiscoveryAck(ack, 7, 0x1234));            // truncated
+  uint8_t refused[12];
+  std::copy(ack, ack + 12, refused);
+  refused[1] = 0x01;  // a status other than success
+  EXPECT_FALSE(IsGvcpDiscoveryAck(refused, sizeof refused, 0x1234));
+  refused[1] = 0x00, refused[3] = 0x81;  // a READREG_ACK is not a discovery answer
+  EXPECT_FALSE(IsGvcpDiscoveryAck(refused, sizeof refused, 0x1234));
 }

@@ -9,12 +9,13 @@
 #include <cmath>
 #include <thread>
 
+#include "aravis/gvcp.h"
 #include "common/check.h"
 
 namespace photopose::aravis {
 namespace {
 
-constexpr int kGvcpPort = 3956;
+constexpr int kProbeTimeoutMs = 300;
 constexpr guint64 kControlChannelPrivilege = 0x0a00;  // GigE Vision bootstrap register (CCP)
 
 double NowS() {
@@ -312,6 +313,7 @@ void Camera::Reconnect(double deadline_s) {
     double now = NowS();
     if (now >= next_attempt_s_) {
       try {
+        if (!GvcpAnswers(options_.address, kProbeTimeoutMs)) throw LinkError("no answer to discovery");
         Connect();
         ++counts_.reconnects;
         backoff_.Reset();

@@ -79,9 +79,10 @@ const char* ToString(FrameStatus status) {
 FrameStatus StatusFromArvBuffer(int s) {
   // Values of ArvBufferStatus (arvbuffer.h, 0.8): -1 UNKNOWN, 0 SUCCESS, 1 CLEARED, 2 TIMEOUT,
   // 3 MISSING_PACKETS, 4 WRONG_PACKET_ID, 5 SIZE_MISMATCH, 6 FILLING, 7 ABORTED.
+  // A buffer in TIMEOUT did start arriving but was not completed in time (packets missing,
+  // not resent): incomplete. kTimeout is for no frame at all, decided by the grab.
   switch (s) {
     case 0: return FrameStatus::kOk;
-    case 2: return FrameStatus::kTimeout;
     case 7: return FrameStatus::kAborted;
     default: return FrameStatus::kIncomplete;
   }

@@ -56,7 +56,8 @@ enum class FrameStatus { kOk, kTimeout, kIncomplete, kAborted };
 const char* ToString(FrameStatus status);
 
 // An ArvBufferStatus value (arvbuffer.h) as a frame status: anything but SUCCESS is not a
-// good frame (missing packets, wrong packet id, size mismatch, still filling: kIncomplete).
+// good frame; ABORTED is kAborted, everything else (timed out with packets missing, missing
+// packets, wrong packet id, size mismatch, still filling) is kIncomplete.
 FrameStatus StatusFromArvBuffer(int arv_buffer_status);
 
 // Exponential back-off between reconnect attempts: min, 2·min, 4·min, … capped at max.

@@ -1,6 +1,7 @@
 /* photopose-mock-gige: a GigE Vision camera on a loopback address serving image files.
  *
- *   photopose-mock-gige [--address 127.0.0.1] [--serial PP0001] [--trigger-rate HZ] FILE...
+ *   photopose-mock-gige [--address 127.0.0.1] [--serial PP0001] [--trigger-rate HZ]
+ *                       [--lost-ratio R] FILE...
  *
  * Built on Aravis's own fake GV camera (arv_gv_fake_camera_new), so clients talk real
  * GVCP/GVSP over UDP. Each frame sent (free run or per trigger) is the next file, in the
@@ -8,7 +9,8 @@
  * interest crops it. Mono8 and Mono16 are served: an 8-bit file asked for as Mono16 is
  * shifted up 8 bits, a 16-bit file asked for as Mono8 keeps its high byte. Exposure and
  * gain are accepted and read back but do not change the pixels, so tests can compare
- * frames with the files exactly. Prints "ready ADDRESS WIDTHxHEIGHT" when listening and
+ * frames with the files exactly. --lost-ratio drops that fraction of GVSP packets (a bad
+ * cable), to test that incomplete frames are never delivered as good. Prints "ready ADDRESS WIDTHxHEIGHT" when listening and
  * exits cleanly on SIGINT/SIGTERM.
  */
 #include <arv.h>
@@ -59,7 +61,7 @@ static volatile sig_atomic_t stop = 0;
 static void on_signal(int sig) { stop = 1; }
 
 static void usage(void) {
-  fprintf(stderr, "usage: photopose-mock-gige [--address A] [--serial S] [--trigger-rate HZ] FILE...\n");
+  fprintf(stderr, "usage: photopose-mock-gige [--address A] [--serial S] [--trigger-rate HZ] [--lost-ratio R] FILE...\n");
   exit(2);
 }
 
@@ -67,6 +69,7 @@ int main(int argc, char** argv) {
   const char* address = "127.0.0.1";
   const char* serial = "PP0001";
   double trigger_rate_hz = 500.0;
+  double lost_ratio = 0.0;
   int first = 1;
   for (; first < argc && strncmp(argv[first], "--", 2) == 0; first += 2) {
     if (first + 1 >= argc) usage();
@@ -76,10 +79,12 @@ int main(int argc, char** argv) {
       serial = argv[first + 1];
     else if (strcmp(argv[first], "--trigger-rate") == 0)
       trigger_rate_hz = atof(argv[first + 1]);
+    else if (strcmp(argv[first], "--lost-ratio") == 0)
+      lost_ratio = atof(argv[first + 1]);
     else
       usage();
   }
-  if (first >= argc || trigger_rate_hz <= 0) usage();
+  if (first >= argc || trigger_rate_hz <= 0 || lost_ratio < 0 || lost_ratio >= 1) usage();
 
   Served served = {.n_images = argc - first, .next = 0};
   served.images = calloc(served.n_images, sizeof(MockImage));
@@ -102,6 +107,7 @@ int main(int argc, char** argv) {
     fprintf(stderr, "photopose-mock-gige: cannot listen on %s (no interface with that address, or port 3956 busy)\n", address);
     return 1;
   }
+  g_object_set(gv, "gvsp-lost-ratio", lost_ratio, NULL);
   ArvFakeCamera* camera = arv_gv_fake_camera_get_fake_camera(gv);
   served.camera = camera;
   arv_fake_camera_write_register(camera, ARV_FAKE_CAMERA_REGISTER_SENSOR_WIDTH, im0->width);
