@@ -1,3 +1,5 @@
-"""Drivers for the devices of the cell: the camera (camera.py), the laser tracker
-(tracker.py) and the PLC link (modbus.py). Each sits behind a small interface the daemon
-depends on, so a mock or a recorded session can stand in for the device."""
+"""Device drivers of the cell: camera, laser tracker, PLC link (Modbus).
+
+Each driver is a pure codec (bytes <-> messages) plus a transport, behind a small interface
+the daemon depends on; mocks speaking the same wire protocols live in photopose_mocks.
+"""
