@@ -10,7 +10,7 @@ export CMAKE_BUILD_PARALLEL_LEVEL ?= $(shell nproc)
 APT_PACKAGES := build-essential cmake ninja-build pkg-config git \
   libeigen3-dev libopencv-dev libceres-dev libgtest-dev \
   libaravis-dev libusb-1.0-0-dev aravis-tools libmodbus-dev \
-  socat iproute2 util-linux
+  socat iproute2 util-linux libpng-dev
 
 .PHONY: all deps venv build test test-cpp test-py demo bench clean
 

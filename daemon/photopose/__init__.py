@@ -24,6 +24,7 @@ from photopose._core import (  # noqa: F401
 # survey, hand-eye, end pose, correction (issue 5)
 
 # drivers (issue 6)
+from photopose.drivers.camera import CameraError, Frame, FrameSource, open_source  # noqa: F401,E402
 
 # daemon (issue 7)
 

@@ -16,7 +16,6 @@ namespace photopose::aravis {
 namespace {
 
 constexpr int kProbeTimeoutMs = 300;
-constexpr guint64 kControlChannelPrivilege = 0x0a00;  // GigE Vision bootstrap register (CCP)
 
 double NowS() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
@@ -69,8 +68,7 @@ Stats& Stats::operator+=(const Stats& o) {
   return *this;
 }
 
-// Owns the ArvStream; shared by the Stream and every lent Buffer, so a buffer released after
-// a reconnect still goes back to (and is freed with) the stream it came from.
+// Owns the ArvStream; lent Buffers hold it weakly, so closing never waits for the caller's frames.
 class StreamHandle {
  public:
   explicit StreamHandle(ArvStream* stream) : stream(stream) {}
@@ -78,10 +76,15 @@ class StreamHandle {
   ArvStream* stream;
 };
 
-Buffer::Buffer(ArvBuffer* buffer, std::shared_ptr<StreamHandle> owner) : buffer_(buffer), owner_(std::move(owner)) {
+Buffer::Buffer(ArvBuffer* buffer, std::weak_ptr<StreamHandle> owner) : buffer_(buffer), owner_(std::move(owner)) {
   data_ = arv_buffer_get_image_data(buffer_, &size_);
 }
-Buffer::~Buffer() { arv_stream_push_buffer(owner_->stream, buffer_); }
+Buffer::~Buffer() {
+  if (auto stream = owner_.lock())
+    arv_stream_push_buffer(stream->stream, buffer_);
+  else
+    g_object_unref(buffer_);  // popped buffers belong to us, not to the stream
+}
 
 // ---------------------------------------------------------------- Device
 
@@ -113,7 +116,6 @@ Device::Device(const Options& o) {
 
 Device::~Device() {
   g_signal_handlers_disconnect_by_data(device_, this);
-  if (!control_lost_) arv_camera_stop_acquisition(camera_, nullptr);
   g_object_unref(camera_);
   g_object_unref(device_);
 }
@@ -122,6 +124,8 @@ void Device::OnControlLost(ArvDevice*, void* self) { static_cast<Device*>(self)-
 
 void Device::Apply(const Options& o) {
   GError* error = nullptr;
+  // Refuse values outside the camera's limits instead of writing them anyway (Aravis's default).
+  arv_camera_set_range_check_policy(camera_, ARV_RANGE_CHECK_POLICY_ENABLE);
   if (!o.serial.empty()) {
     const char* serial = arv_camera_get_device_serial_number(camera_, &error);
     ThrowIf(error, "reading the serial number");
@@ -180,14 +184,6 @@ void Device::Apply(const Options& o) {
   }
 }
 
-bool Device::Answers() {
-  guint32 value = 0;
-  GError* error = nullptr;
-  bool ok = arv_device_read_register(device_, kControlChannelPrivilege, &value, &error);
-  if (error != nullptr) g_error_free(error);
-  return ok && !control_lost_;
-}
-
 void Device::SoftwareTrigger() {
   GError* error = nullptr;
   arv_camera_software_trigger(camera_, &error);
@@ -198,6 +194,12 @@ void Device::StartAcquisition() {
   GError* error = nullptr;
   arv_camera_start_acquisition(camera_, &error);
   ThrowIf(error, "starting acquisition");
+}
+
+void Device::StopAcquisition() {
+  GError* error = nullptr;
+  arv_camera_stop_acquisition(camera_, &error);
+  if (error != nullptr) g_error_free(error);  // closing anyway
 }
 
 Info Device::ReadInfo() {
@@ -284,6 +286,8 @@ void Camera::Close() {
 }
 
 void Camera::Connect() {
+  if (!GvcpAnswers(options_.address, kProbeTimeoutMs))
+    throw LinkError("no camera answers at " + options_.address + " (GVCP discovery, unicast)");
   auto device = std::make_unique<Device>(options_);
   auto stream = std::make_unique<Stream>(*device, options_.n_buffers);
   device->StartAcquisition();
@@ -291,19 +295,24 @@ void Camera::Connect() {
   stream_ = std::move(stream);
 }
 
-void Camera::Disconnect() {
+void Camera::Disconnect(bool camera_gone) {
   if (stream_) past_ += stream_->ReadStats();
-  // The device first: it stops acquisition; the stream (and its thread) goes once the
-  // last lent buffer is back.
+  if (camera_gone) {
+    std::thread([stream = std::move(stream_), device = std::move(device_)]() mutable {
+      stream.reset();
+      device.reset();
+    }).detach();
+    return;
+  }
+  if (device_) device_->StopAcquisition();
+  stream_.reset();  // it stops the camera's stream channel through the device, so first
   device_.reset();
-  stream_.reset();
 }
 
 void Camera::Lost(const std::string& why) {
   lost_reason_ = why;
   ++counts_.lost;
-  device_->Abandon();
-  Disconnect();
+  Disconnect(/*camera_gone=*/true);
   next_attempt_s_ = NowS() + backoff_.NextDelay();
   throw LinkError("camera at " + options_.address + " lost: " + why);
 }
@@ -313,7 +322,6 @@ void Camera::Reconnect(double deadline_s) {
     double now = NowS();
     if (now >= next_attempt_s_) {
       try {
-        if (!GvcpAnswers(options_.address, kProbeTimeoutMs)) throw LinkError("no answer to discovery");
         Connect();
         ++counts_.reconnects;
         backoff_.Reset();
@@ -357,7 +365,8 @@ Frame Camera::Grab(double timeout_s) {
   Frame frame;
   if (buffer == nullptr) {
     ++counts_.grab_timeouts;
-    if (device_->control_lost() || !device_->Answers()) Lost("no answer on the control channel");
+    if (device_->control_lost() || !GvcpAnswers(options_.address, kProbeTimeoutMs))
+      Lost("no answer on the control channel");
     frame.status = FrameStatus::kTimeout;
     return frame;
   }

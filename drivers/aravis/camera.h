@@ -49,10 +49,11 @@ struct Info {
 
 class StreamHandle;
 
-// A good frame's buffer, lent out of the pool; the destructor gives it back to its stream.
+// A good frame's buffer, lent out of the pool; the destructor gives it back to its stream,
+// or frees it if that stream is gone (closed or reconnected meanwhile).
 class Buffer {
  public:
-  Buffer(ArvBuffer* buffer, std::shared_ptr<StreamHandle> owner);
+  Buffer(ArvBuffer* buffer, std::weak_ptr<StreamHandle> owner);
   ~Buffer();
   Buffer(const Buffer&) = delete;
   Buffer& operator=(const Buffer&) = delete;
@@ -61,7 +62,7 @@ class Buffer {
 
  private:
   ArvBuffer* buffer_;
-  std::shared_ptr<StreamHandle> owner_;
+  std::weak_ptr<StreamHandle> owner_;
   const void* data_;
   size_t size_;
 };
@@ -85,12 +86,9 @@ class Device {
   Device& operator=(const Device&) = delete;
   ArvCamera* camera() const { return camera_; }
   bool control_lost() const { return control_lost_.load(); }
-  // The link is gone: tear down without talking to the camera (each GVCP call would time out).
-  void Abandon() { control_lost_ = true; }
-  // A register read over GVCP: false when the camera does not answer.
-  bool Answers();
   void SoftwareTrigger();  // throws LinkError
   void StartAcquisition();
+  void StopAcquisition();
   Info ReadInfo();
 
  private:
@@ -133,7 +131,9 @@ class Camera {
 
  private:
   void Connect();
-  void Disconnect();
+  // With `camera_gone`, the teardown runs on a detached thread: Aravis then waits out its GVCP
+  // retries (stopping the stream channel, leaving control), seconds a grab should not block.
+  void Disconnect(bool camera_gone = false);
   [[noreturn]] void Lost(const std::string& why);
   void Reconnect(double deadline_s);
   Options options_;

@@ -6,6 +6,7 @@ interface). Images view the driver's buffers without a copy; see ``Frame``.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from photopose.drivers.camera import _REQUIRED, CameraError, Frame, FrameSource, _positive
@@ -74,6 +75,7 @@ class AravisSource(FrameSource):
     def info(self) -> dict:
         """The camera's identity and settings as read back (raises CameraError if not connected)."""
         try:
-            return self._camera.info()
+            info = self._camera.info()
         except self._link_error as e:
             raise CameraError(str(e)) from None
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in info.items()}  # features it lacks

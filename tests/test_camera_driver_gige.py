@@ -1,0 +1,189 @@
+"""The aravis source against the mock GigE Vision camera (mocks/gige_camera/) over real
+GVCP/GVSP on loopback. Runs only inside the loopback-only network namespace of `make test`
+(tools/isolated): nothing here may reach a real network."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from conftest import run_cli
+from photopose.drivers.camera import CameraError, open_source
+from photopose.imageio import write_image
+from photopose_mocks.gige_camera import MockGigECamera
+
+pytestmark = pytest.mark.skipif(os.environ.get("PHOTOPOSE_ISOLATED") != "1", reason="GigE Vision tests run only in tools/isolated (loopback-only)")
+
+ADDRESS = "127.0.0.1"
+
+
+@pytest.fixture
+def served(tmp_path):
+    """Three distinct 8-bit frames written as PNG, and the arrays."""
+    rng = np.random.default_rng(60)
+    images = [rng.integers(0, 256, (120, 160), dtype=np.uint8) for _ in range(3)]
+    paths = []
+    for i, im in enumerate(images):
+        paths.append(tmp_path / f"served_{i}.png")
+        write_image(paths[-1], im)
+    return paths, images
+
+
+def which(image, images) -> int:
+    """Index of the served image equal to this frame, -1 if none."""
+    return next((i for i, im in enumerate(images) if im.shape == image.shape and np.array_equal(im, image)), -1)
+
+
+def test_software_trigger_delivers_the_exact_pixels_in_order(served):
+    paths, images = served
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS) as src:
+        frames = [src.grab(2.0) for _ in range(7)]
+        stats = src.stats()
+        info = src.info()
+    assert [f.status for f in frames] == ["ok"] * 7
+    order = [which(f.image, images) for f in frames]
+    first = order[0]
+    assert order == [(first + i) % 3 for i in range(7)]  # one file per trigger, cycling
+    assert all(f.image.dtype == np.uint8 and f.image.shape == (120, 160) for f in frames)
+    assert len({f.frame_id for f in frames}) == 7
+    assert stats["delivered"] == 7 and stats["completed"] == 7 and stats["incomplete"] == 0
+    assert stats["missing_packets"] == 0 and stats["lost"] == 0
+    assert info["trigger"] == "Software" and info["serial"] == "PP0001"
+
+
+def test_the_5mp_sample_frames_arrive_exactly(samples):
+    from photopose.imageio import read_image
+
+    paths = [samples / "sample0.png", samples / "sample1.png"]
+    images = [read_image(p) for p in paths]
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, packet_size=8000) as src:
+        frames = [src.grab(3.0) for _ in range(4)]
+        assert all(f.ok for f in frames)
+        assert sorted(which(f.image, images) for f in frames) == [0, 0, 1, 1]
+
+
+def test_settings_are_applied_and_read_back(served):
+    paths, images = served
+    with MockGigECamera(paths, serial="CELL7"):
+        with open_source("aravis", address=ADDRESS, serial="CELL7", exposure_us=2500.0, gain=3.0, packet_size=1500,
+                         roi=[16, 8, 64, 32], pixel_format="Mono16") as src:
+            info = src.info()
+            frames = [src.grab(2.0) for _ in range(3)]
+    assert info["exposure_us"] == 2500.0 and info["gain"] == 3.0 and info["packet_size"] == 1500
+    assert (info["x"], info["y"], info["width"], info["height"]) == (16, 8, 64, 32)
+    assert info["pixel_format"] == "Mono16" and info["payload_bytes"] == 64 * 32 * 2
+    crops = [(im[8:40, 16:80].astype(np.uint16) << 8) for im in images]  # the mock widens 8-bit files to 16
+    for f in frames:
+        assert f.ok and f.image.dtype == np.uint16 and f.image.shape == (32, 64)
+        assert which(f.image, crops) >= 0
+
+
+def test_wrong_serial_and_refused_settings_are_errors(served):
+    paths, _ = served
+    with MockGigECamera(paths):
+        with pytest.raises(ValueError, match="serial number 'PP0001', not 'XYZ'"):
+            open_source("aravis", address=ADDRESS, serial="XYZ").open()
+        with pytest.raises(ValueError, match="roi"):
+            open_source("aravis", address=ADDRESS, roi=[0, 0, 4000, 100]).open()
+
+
+def test_free_run_streams_frames(served):
+    paths, images = served
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="free_run", frame_rate_hz=50.0) as src:
+        frames = [src.grab(2.0) for _ in range(5)]
+    assert all(f.ok and which(f.image, images) >= 0 for f in frames)
+    ids = [f.frame_id for f in frames]
+    assert ids == sorted(ids)
+
+
+def test_no_camera_at_the_address_is_a_camera_error():
+    t = time.monotonic()
+    with pytest.raises(CameraError, match="127.0.0.1"):
+        open_source("aravis", address=ADDRESS).open()
+    assert time.monotonic() - t < 15
+
+
+def test_images_view_pool_buffers_which_return_when_released(served):
+    paths, images = served
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, n_buffers=2) as src:
+        a = src.grab(2.0)
+        b = src.grab(2.0)
+        assert a.image.base is not None and not a.image.flags.owndata  # a view, not a copy
+        # Both pool buffers are lent out: the camera's next frame has nowhere to go.
+        assert src.grab(0.5).status == "timeout"
+        assert src.stats()["underruns"] >= 1
+        kept = b.image
+        a.release(), b.release()
+        frame = src.grab(2.0)
+        assert frame.ok and which(frame.image, images) >= 0
+        assert which(kept, images) >= 0  # a held image stays valid while it is referenced
+        del kept
+
+
+def test_lost_packets_never_give_a_good_frame_with_wrong_pixels(served):
+    paths, images = served
+    with MockGigECamera(paths, lost_ratio=0.02), open_source("aravis", address=ADDRESS, packet_size=600) as src:
+        frames = [src.grab(0.5) for _ in range(25)]
+        stats = src.stats()
+    statuses = Counter(f.status for f in frames)
+    assert statuses["incomplete"] + statuses["timeout"] > 0, statuses  # 2 % of ~40 packets per frame
+    assert stats["missing_packets"] > 0
+    for f in frames:
+        if f.ok:
+            assert which(f.image, images) >= 0
+        else:
+            assert f.image is None
+
+
+def test_camera_killed_mid_stream_is_reported_and_recovered(served):
+    paths, images = served
+    camera = MockGigECamera(paths).start()
+    try:
+        with open_source("aravis", address=ADDRESS, reconnect_min_s=0.1, reconnect_max_s=0.5) as src:
+            assert all(src.grab(2.0).ok for _ in range(3))
+            camera.kill()
+            with pytest.raises(CameraError, match="lost"):
+                for _ in range(5):  # the frame in flight may still arrive; then the link is found dead
+                    frame = src.grab(1.0)
+                    assert not frame.ok or which(frame.image, images) >= 0
+            assert src.stats()["lost"] == 1 and not src.stats()["connected"]
+            t = time.monotonic()
+            with pytest.raises(CameraError, match="reconnecting"):
+                src.grab(0.5)  # still down: fails within about its timeout
+            assert time.monotonic() - t < 2.0
+            camera.start()
+            frames = []
+            for _ in range(20):
+                try:
+                    frames.append(src.grab(1.0))
+                except CameraError:
+                    continue
+                if sum(f.ok for f in frames) >= 3:
+                    break
+            good = [f for f in frames if f.ok]
+            assert len(good) >= 3
+            assert all(which(f.image, images) >= 0 for f in good)
+            stats = src.stats()
+            assert stats["reconnects"] == 1 and stats["connected"]
+    finally:
+        camera.stop()
+
+
+def test_grab_cli_against_the_mock_camera(served, tmp_path):
+    paths, images = served
+    out = tmp_path / "grabbed"
+    with MockGigECamera(paths):
+        r = run_cli("grab", "--driver", "aravis", "--address", ADDRESS, "--count", "3", "--exposure-us", "1200", "--out", out, "--json")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["ok"] == 3 and data["stats"]["completed"] == 3 and data["camera"]["exposure_us"] == 1200.0
+    from photopose.imageio import read_image
+
+    assert all(which(read_image(f["path"]), images) >= 0 for f in data["frames"])
+    human = run_cli("grab", "--driver", "aravis", "--address", ADDRESS, "--count", "1")
+    assert human.returncode == 2 and "127.0.0.1" in human.stderr  # the camera is gone now
