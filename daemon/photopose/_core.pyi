@@ -50,9 +50,120 @@ def control_frame_fit(nominal: npt.ArrayLike, measured: npt.ArrayLike, weights: 
 
 # --- detection (issue 3) ---
 
+class DetectionSummary:
+    components: int
+    rejected_size: int
+    rejected_edge: int
+    rejected_shape: int
+    ring_segments: int
+    rings_unread: int
+    targets: int
+    coded: int
+    noise_sigma: float
+    background_median: float
+
+class Detections:
+    """Targets of one frame; row i of every array is target i."""
+
+    ids: npt.NDArray[np.int64]
+    xy: Array
+    axes: Array
+    angle_deg: Array
+    area: Array
+    peak: Array
+    quality: Array
+    background: Array
+    coded: npt.NDArray[np.bool_]
+    summary: DetectionSummary
+    def __len__(self) -> int: ...
+
+class Detector:
+    """Reusable detector (keeps its buffers between frames)."""
+
+    def __init__(self, bits: int = 14, **options: object) -> None: ...
+    @property
+    def bits(self) -> int: ...
+    def detect(self, image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16]) -> Detections: ...
+
+def detect(image: npt.NDArray[np.uint8] | npt.NDArray[np.uint16], bits: int = 14, **options: object) -> Detections: ...
+def valid_codes(bits: int = 14) -> list[int]: ...
+
 # --- camera models and resection (issue 4) ---
 
 # --- bundle adjustment (issue 5) ---
+
+class BundleOptions:
+    sigma_px: float
+    loss: str  # "huber" | "cauchy" | "none"
+    loss_scale_px: float
+    self_calibrate: bool
+    calibrate_focal: bool
+    calibrate_principal_point: bool
+    calibrate_radial: bool
+    calibrate_decentring: bool
+    equal_focal: bool
+    reject_k: float
+    reject_min_px: float
+    max_reject_rounds: int
+    min_rays_per_point: int
+    solver: str  # "sparse_schur" | "iterative_schur" | "dense_schur"
+    max_iterations: int
+    function_tolerance: float
+    parameter_tolerance: float
+    num_threads: int
+    compute_covariance: bool
+    max_covariance_unknowns: int
+    max_intrinsic_effect: float
+    def __init__(self, **options: object) -> None: ...
+    def check(self) -> None: ...
+
+class BundleSummary:
+    converged: bool
+    message: str
+    n_images: int
+    n_points: int
+    n_observations: int
+    n_rejected: int
+    n_rounds: int
+    n_iterations: int
+    rms_px: float
+    sigma0_px: float
+    initial_rms_px: float
+    time_s: float
+    free_network: bool
+    max_correlation_with_pose: Array
+    intrinsic_effect: Array
+    warnings: list[str]
+
+class BundleResult:
+    world_from_camera: list[Pose]
+    points: Array
+    point_sigma: Array
+    point_covariance: Array
+    intrinsics: Array
+    intrinsic_sigma: Array
+    intrinsic_correlation: Array
+    residuals: Array
+    inlier: list[bool]
+    image_rms: Array
+    point_rays: npt.NDArray[np.int32]
+    point_valid: list[bool]
+    control_residuals: Array
+    summary: BundleSummary
+
+def bundle_adjust(
+    world_from_camera: list[Pose],
+    points: npt.ArrayLike,
+    intrinsics: npt.ArrayLike,
+    obs_image: npt.ArrayLike,
+    obs_point: npt.ArrayLike,
+    obs_xy: npt.ArrayLike,
+    control_point: Optional[npt.ArrayLike] = None,
+    control_xyz: Optional[npt.ArrayLike] = None,
+    control_sigma: Optional[npt.ArrayLike] = None,
+    **options: object,
+) -> BundleResult: ...
+def bundle_project(intrinsics: npt.ArrayLike, world_from_camera: Pose, points: npt.ArrayLike) -> Array: ...
 
 # --- drivers (issue 6) ---
 # Modbus (drivers/modbus, used through photopose.drivers.modbus)
