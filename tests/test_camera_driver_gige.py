@@ -187,3 +187,25 @@ def test_grab_cli_against_the_mock_camera(served, tmp_path):
     assert all(which(read_image(f["path"]), images) >= 0 for f in data["frames"])
     human = run_cli("grab", "--driver", "aravis", "--address", ADDRESS, "--count", "1")
     assert human.returncode == 2 and "127.0.0.1" in human.stderr  # the camera is gone now
+
+
+@pytest.fixture
+def second_loopback_address():
+    """127.0.0.2 on lo, inside this test namespace only (the fake listens on interface addresses)."""
+    import subprocess
+
+    address = "127.0.0.2"
+    r = subprocess.run(["ip", "-4", "addr", "show", "dev", "lo"], capture_output=True, text=True, check=True)
+    if f"inet {address}/" not in r.stdout:
+        subprocess.run(["ip", "addr", "add", f"{address}/8", "dev", "lo"], check=True)
+    return address
+
+
+def test_two_cameras_each_opened_by_its_address(served, second_loopback_address):
+    paths, images = served
+    with MockGigECamera(paths[:1], serial="LEFT"), MockGigECamera(paths[1:2], address=second_loopback_address, serial="RIGHT"):
+        with open_source("aravis", address=ADDRESS) as left, open_source("aravis", address=second_loopback_address, serial="RIGHT") as right:
+            assert left.info()["serial"] == "LEFT" and right.info()["serial"] == "RIGHT"
+            for _ in range(2):
+                assert which(left.grab(2.0).image, images) == 0
+                assert which(right.grab(2.0).image, images) == 1

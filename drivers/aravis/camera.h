@@ -71,7 +71,7 @@ struct Frame {
   FrameStatus status = FrameStatus::kTimeout;
   std::shared_ptr<Buffer> buffer;  // only for kOk
   uint64_t frame_id = 0;
-  int64_t timestamp_ns = 0;         // host wall clock when the frame started arriving
+  int64_t timestamp_ns = 0;         // host wall clock when the leader packet arrived
   int64_t device_timestamp_ns = 0;  // the camera's clock
   int64_t handed_ns = 0;            // host wall clock when the driver handed the frame on
   int width = 0, height = 0, bytes_per_pixel = 1;
