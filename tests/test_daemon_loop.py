@@ -181,3 +181,82 @@ def test_continuous_mode_streams(arun):
 
     d = arun(run_with(plc, source, m, body, mode="continuous"))
     assert d.stats["ok"] >= 5
+
+
+def _http(port, method, path):
+    import http.client
+
+    c = http.client.HTTPConnection("127.0.0.1", port, timeout=5)
+    try:
+        c.request(method, path)
+        r = c.getresponse()
+        return r.status, r.getheader("Content-Type"), r.read()
+    finally:
+        c.close()
+
+
+def test_status_page_is_read_only_and_shows_the_state(arun):
+    import json
+
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank((200, 300))]), FakeMeasurer()
+
+    async def main():
+        d = Daemon(Settings(REGMAP, poll_s=0.005), plc, source, m, status_addr=("127.0.0.1", 0))
+        stop = asyncio.Event()
+        task = asyncio.create_task(d.run(stop))
+        try:
+            await until(lambda: Status.READY in header(plc).status)
+            status, _, body = await asyncio.to_thread(_http, d.status_port, "GET", "/frame.png")
+            assert status == 404, "no frame before the first measurement"
+            for rid in (1, 2, 3):
+                request(plc, rid)
+                await until(lambda: header(plc).ack_id == rid)
+            status, ctype, body = await asyncio.to_thread(_http, d.status_port, "GET", "/status.json")
+            snap = json.loads(body)
+            assert status == 200 and snap["ack_id"] == 3 and snap["status"] == ["ready", "result_valid"]
+            assert snap["latency_ms"]["n"] == 3 and snap["last"]["n_points"] == 40
+            status, ctype, body = await asyncio.to_thread(_http, d.status_port, "GET", "/")
+            assert status == 200 and b"<svg" in body and b"polyline" in body and b"100.0010" in body
+            status, ctype, body = await asyncio.to_thread(_http, d.status_port, "GET", "/frame.png")
+            assert status == 200 and ctype == "image/png" and body.startswith(b"\x89PNG")
+            status, _, _ = await asyncio.to_thread(_http, d.status_port, "POST", "/status.json")
+            assert status == 405
+            status, _, _ = await asyncio.to_thread(_http, d.status_port, "GET", "/nothing")
+            assert status == 404
+            m.fail = ErrorCode.QUALITY_GATE
+            request(plc, 4)
+            await until(lambda: header(plc).ack_id == 4)
+            snap = json.loads((await asyncio.to_thread(_http, d.status_port, "GET", "/status.json"))[2])
+            assert snap["error"] == 2 and snap["last"]["pose"] == [None] * 6, "NaN is null in strict JSON"
+        finally:
+            stop.set()
+            await task
+
+    arun(main())
+
+
+def test_diagnostics_bounded(tmp_path):
+    from photopose.daemon.diagnostics import Diagnostics
+
+    diag = Diagnostics(str(tmp_path), max_bytes=60_000)
+    rng = np.random.default_rng(0)
+    for _ in range(12):
+        diag.save(rng.integers(0, 255, (100, 200), dtype=np.uint8), Outcome.failed(ErrorCode.TOO_FEW_TARGETS, "too few"), {"frame_id": 1})
+    files = sorted(tmp_path.iterdir())
+    assert sum(f.stat().st_size for f in files) <= 60_000
+    assert 2 <= len(files) < 24 and files[-1].name.endswith("_000012_e1.png"), "the newest stay, the oldest go"
+
+
+def test_json_logs(capsys):
+    import json
+    import logging
+
+    from photopose.daemon import logs
+
+    handler = logs.setup("info", as_json=True)
+    try:
+        logging.getLogger("photopose.daemon").info("answered %d", 5, extra={"event": "answer", "pose": [1.0, float("nan")]})
+    finally:
+        logging.getLogger("photopose").removeHandler(handler)
+    line = json.loads(capsys.readouterr().err.strip().splitlines()[-1])
+    assert line["message"] == "answered 5" and line["event"] == "answer" and line["pose"] == [1.0, None] and line["level"] == "info"

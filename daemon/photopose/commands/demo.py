@@ -1,45 +1,159 @@
-"""`photopose demo`: the pose chain of the seed's method on simulated values — a hand-eye
-transform calibrated from three tracker-measured control points, then end-effector poses
-recovered at new stations from camera poses alone. (The simulated cell replaces this once
-the daemon exists.)"""
+"""`photopose demo`: the whole cell on mocks, no hardware. A simulated robot moves its end
+effector through waypoints; the mock camera renders the target field from where the camera
+really is (W_from_P = W_from_M ∘ M_from_P); the mock PLC (Modbus TCP on 127.0.0.1) sends a
+measurement request with each commanded pose; the daemon answers over Modbus. The terminal
+shows each answer as it comes, then the accuracy against the simulated truth in the layout of
+the seed's Table 1 and the HTML report of `photopose evaluate`."""
 
 from __future__ import annotations
 
-import numpy as np
+import asyncio
+import contextlib
+import io
+import os
+import time
 
-from photopose import Pose, control_frame
+import numpy as np
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="run the main job on the embedded mock cell")
+    p = sub.add_parser("demo", help="run the whole cell on mocks: robot, camera, PLC and the daemon")
     p.add_argument("--seed", type=int, default=1, help="random seed of the simulation")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--waypoints", type=int, default=8, help="robot waypoints to measure (default 8)")
+    p.add_argument("--out", default=os.path.join("build", "demo"), metavar="DIR",
+                   help="where the cell's files, the poses and report.html go (default build/demo)")
+    p.add_argument("--json", action="store_true", help="print one JSON object at the end instead of the tables")
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
-    from photopose.cli import emit
+def _say(args, text: str = "") -> None:
+    if not args.json:
+        print(text, flush=True)
 
-    rng = np.random.default_rng(args.seed)
-    m_from_p_true = Pose.from_opk(144.47, 15.59, 73.60, -90.1, -56.0, 0.1)  # the seed's Eq. 16, roughly
-    cp_in_m = np.array([[0.0, 0, 0], [180, 0, 0], [60, 150, 0]])
+
+def _fmt6(v) -> str:
+    return " ".join("      nan" if not np.isfinite(x) else (f"{x:9.3f}" if i < 3 else f"{x:9.4f}") for i, x in enumerate(v))
+
+
+async def _run_cell(args, cell, paths) -> dict:
+    from photopose.daemon import app, config
+    from photopose.drivers.camera import open_source
+    from photopose.daemon.service import HEARTBEAT_S
+    from photopose_mocks.plc import MockPlc
+    from photopose_mocks.cell import cell_toml
+    from photopose_mocks.scenes import look_at
+
     rows = []
-    for station in range(5):
-        w_from_m = Pose.from_opk(*rng.uniform([900, 900, -1200], [1300, 1300, -1000]), *rng.uniform(-10, 10, 2), rng.uniform(-180, 180))
-        w_from_p = w_from_m @ m_from_p_true
-        if station == 0:
-            # Calibration: the tracker measures CP1..CP3 (15 µm), the camera gives W_from_P.
-            cps = w_from_m.apply(cp_in_m) + rng.normal(0, 0.015, (3, 3))
-            m_from_p = control_frame(*cps).inverse() @ w_from_p
-            continue
-        measured = w_from_p @ m_from_p.inverse()  # W_from_M = W_from_P ∘ P_from_M
-        err = measured.opk() - w_from_m.opk()
-        err[3:] = (err[3:] + 180) % 360 - 180
-        rows.append((station, w_from_m.opk(), err))
-    lines = ["photopose demo: end-effector pose from the camera through a hand-eye transform (simulated)",
-             f"{'station':>7} {'x':>10} {'y':>10} {'z':>10}   {'dx':>7} {'dy':>7} {'dz':>7} mm  {'dω':>8} {'dφ':>8} {'dκ':>8} deg"]
-    for s, ref, e in rows:
-        lines.append(f"{s:>7} {ref[0]:10.3f} {ref[1]:10.3f} {ref[2]:10.3f}   {e[0]:7.4f} {e[1]:7.4f} {e[2]:7.4f}     {e[3]:8.5f} {e[4]:8.5f} {e[5]:8.5f}")
-    data = {"stations": [{"station": s, "reference": ref.tolist(), "error": e.tolist()} for s, ref, e in rows]}
-    emit(args, data, "\n".join(lines))
-    return 0
+    async with MockPlc() as plc:
+        cfg_path = os.path.join(args.out, "cell.toml")
+        with open(cfg_path, "w", encoding="utf-8") as f:
+            f.write(cell_toml(paths, plc_port=plc.port, diagnostics_dir=os.path.join(args.out, "failed")))
+        cfg = config.load(cfg_path, check_camera=False)
+        source = open_source("mock", camera=cell.camera, scene=cell.scene)
+        daemon = app.build(cfg, source=source)
+        stop = asyncio.Event()
+        task = asyncio.create_task(daemon.run(stop))
+        try:
+            t0 = time.monotonic()
+            while not plc.result().ready:
+                if time.monotonic() - t0 > 30 or task.done():
+                    raise RuntimeError("the daemon did not become ready")
+                await asyncio.sleep(HEARTBEAT_S)
+            _say(args, f"daemon ready (status page http://127.0.0.1:{daemon.status_port}/), mock PLC on 127.0.0.1:{plc.port}\n")
+            _say(args, f"{'':>7} {'id':>3} {'status':<22}" + "".join(f"{h:>9}" for h in ("x", "y", "z", "ω", "φ", "κ"))
+                 + f"  {'|err| mm':>8} {'err deg':>8} {'RMS px':>6} {'pts':>4} {'ms':>6}")
+            n = len(cell.commanded)
+            for i in range(n + 1):
+                if i < n:
+                    source.set_pose(cell.W_from_P(i))
+                    commanded = cell.commanded[i].opk()
+                else:  # the last one looks away from the field: refused, never a pose
+                    eye = cell.W_from_P(0).t
+                    source.set_pose(look_at(eye, eye + np.array([2000.0, 0, 0])))
+                    commanded = cell.commanded[0].opk()
+                rid = plc.request(commanded)
+                ans = await plc.wait_answer(rid, timeout_s=120)
+                r = ans.result
+                status = ("valid" if r.valid else f"REFUSED e{r.error_code}") + (" out-of-tol" if r.out_of_tolerance else "")
+                pose = np.array(r.pose, dtype=float)
+                row = {"waypoint": i, "request_id": rid, "valid": r.valid, "error_code": r.error_code, "pose": pose.tolist(),
+                       "correction": list(r.correction), "rms_px": r.rms_px, "points": r.points,
+                       "latency_ms": ans.latency_s * 1e3, "out_of_tolerance": r.out_of_tolerance}
+                err = ""
+                if i < n:
+                    truth = cell.actual[i]
+                    row["truth"] = truth.opk().tolist()
+                    if r.valid:
+                        from photopose import Pose
+
+                        d = Pose.from_opk(*pose).inverse() @ truth
+                        row["err_mm"] = float(np.linalg.norm(truth.t - Pose.from_opk(*pose).t))
+                        row["err_deg"] = float(np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1))))
+                        err = f"  {row['err_mm']:8.4f} {row['err_deg']:8.5f}"
+                rows.append(row)
+                label = f"[{i + 1}/{n + 1}]"
+                _say(args, f"{label:>7} {rid:>3} {status:<22}{_fmt6(pose)}{err or ' ' * 18} {r.rms_px:6.3f} {r.points:>4} {row['latency_ms']:6.0f}")
+        finally:
+            stop.set()
+            await task
+        return {"rows": rows, "plc": plc.report(), "daemon": daemon.snapshot()}
+
+
+def run(args) -> int:
+    from photopose import cli
+    from photopose.errors import InputError
+    from photopose_mocks.cell import sim_cell, write_calibration
+
+    if args.waypoints < 1:
+        raise InputError(None, f"--waypoints must be >= 1, got {args.waypoints}")
+    os.makedirs(args.out, exist_ok=True)
+    t_start = time.monotonic()
+    _say(args, f"photopose demo: a simulated cell (seed {args.seed}), files in {args.out}/")
+    cell = sim_cell(args.seed, args.waypoints)
+    paths = write_calibration(cell, os.path.join(args.out, "calibration"), seed=args.seed)
+    he = paths["handeye_report"]
+    true = cell.stations.M_from_P
+    cal = __import__("photopose").io.read_pose_json(paths["handeye"])
+    d = cal.inverse() @ true
+    _say(args, f"hand-eye calibrated from {len(cell.stations.W_from_P)} station(s) with tracker noise: "
+               f"M_from_P off the truth by {np.linalg.norm(cal.t - true.t):.4f} mm, "
+               f"{np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1))):.5f} deg")
+    result = asyncio.run(_run_cell(args, cell, paths))
+    rows = result["rows"]
+    # The accuracy table: photopose evaluate on the measured and true poses.
+    measured = os.path.join(args.out, "measured.csv")
+    reference = os.path.join(args.out, "reference.csv")
+    with open(measured, "w", encoding="utf-8") as fm, open(reference, "w", encoding="utf-8") as fr:
+        for f in (fm, fr):
+            f.write("name,x,y,z,omega,phi,kappa\n")
+        for r in rows:
+            if "truth" in r and r["valid"]:
+                fm.write(f"P{r['waypoint'] + 1}," + ",".join(f"{v:.6f}" for v in r["pose"]) + "\n")
+                fr.write(f"P{r['waypoint'] + 1}," + ",".join(f"{v:.6f}" for v in r["truth"]) + "\n")
+    report = os.path.join(args.out, "report.html")
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        ev_status = cli.main(["evaluate", measured, reference, "--out", report, "--tol-mm", "0.05", "--tol-deg", "0.005"])
+    plc, snap = result["plc"], result["daemon"]
+    valid = [r for r in rows if "truth" in r and r["valid"]]
+    refused = [r for r in rows if not r["valid"]]
+    _say(args, "\naccuracy against the simulated truth (the seed's Table 1 layout):\n" + out.getvalue().rstrip())
+    _say(args, f"\n{len(valid)} of {args.waypoints} waypoints measured; {len(refused)} request(s) refused "
+               f"(error codes {sorted({r['error_code'] for r in refused})}; the last waypoint looks away from the field on purpose)")
+    if valid:
+        _say(args, f"position error: median {np.median([r['err_mm'] for r in valid]):.4f} mm, max {max(r['err_mm'] for r in valid):.4f} mm; "
+                   f"attitude error: median {np.median([r['err_deg'] for r in valid]):.5f} deg, max {max(r['err_deg'] for r in valid):.5f} deg")
+    _say(args, f"PLC handshake: {plc['answered']} answers to {plc['requested']} requests, missed {plc['missed']}, "
+               f"duplicated {plc['duplicated']}, non-atomic {plc['non_atomic']}, stale {plc['stale']}, "
+               f"longest heartbeat gap {plc['heartbeat_max_gap_s'] * 1e3:.0f} ms")
+    lat = snap["latency_ms"]
+    _say(args, f"daemon latency (request seen → result written, rendering included): median {lat.get('p50', float('nan')):.0f} ms")
+    _say(args, f"HTML report: {report}" if ev_status == 0 else f"photopose evaluate failed ({ev_status})")
+    _say(args, f"done in {time.monotonic() - t_start:.0f} s")
+    if args.json:
+        from photopose.cli import emit
+        from photopose.daemon.service import json_clean
+
+        emit(args, json_clean({"rows": rows, "plc": plc, "daemon": snap, "report": report}), "")
+    ok = len(valid) == args.waypoints and not (plc["missed"] or plc["duplicated"] or plc["non_atomic"] or plc["stale"])
+    return 0 if ok else 1

@@ -126,15 +126,17 @@ def _type_name(types) -> str:
     return {str: "a string", int: "an integer", bool: "true or false"}.get(types[0], "a number") if len(types) == 1 else "a number"
 
 
-def parse(text: str, path: str = "<config>") -> Config:
-    """Parses and validates the config; raises ConfigError listing every problem."""
-    config, errors = _parse(text, path)
+def parse(text: str, path: str = "<config>", *, check_camera: bool = True) -> Config:
+    """Parses and validates the config; raises ConfigError listing every problem.
+    `check_camera=False` leaves the driver's settings unchecked, for a caller that brings
+    its own frame source (the demo's mock camera, which needs a scene object)."""
+    config, errors = _parse(text, path, check_camera)
     if errors:
         raise ConfigError(path, errors, config.sections)
     return config
 
 
-def _parse(text: str, path: str) -> tuple[Config, list[tuple[str, Any, str]]]:
+def _parse(text: str, path: str, check_camera: bool = True) -> tuple[Config, list[tuple[str, Any, str]]]:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -173,11 +175,11 @@ def _parse(text: str, path: str) -> tuple[Config, list[tuple[str, Any, str]]]:
                 value = os.path.normpath(os.path.join(base, os.path.expanduser(value)))
             out[key] = value
         sections[sname] = out
-    errors += _cross_checks(sections, raw)
+    errors += _cross_checks(sections, raw, check_camera)
     return Config(path, sections), errors
 
 
-def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
+def _cross_checks(s: dict, raw: dict, check_camera: bool) -> list[tuple[str, Any, str]]:
     errors = []
     cam, cal, plc = s["camera"], s["calibration"], s["plc"]
     if cam["driver"] == "files":
@@ -186,7 +188,7 @@ def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
         elif not glob.glob(cam["path"]):
             errors.append(("camera.path", raw["camera"]["path"], "matches no file"))
     cam.setdefault("settings", {})
-    if cam["driver"] in ("aravis", "files", "mock"):
+    if check_camera and cam["driver"] in ("aravis", "files", "mock"):
         from photopose.drivers.camera import open_source
 
         settings = dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" and cam["path"] else {}))
@@ -212,7 +214,8 @@ def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
     return errors
 
 
-def load(path: str | os.PathLike) -> Config:
+def load(path: str | os.PathLike, *, check_camera: bool = True) -> Config:
+    """Reads, validates and loads the calibration files: every problem in one ConfigError."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
@@ -225,7 +228,7 @@ def load(path: str | os.PathLike) -> Config:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(path, "not UTF-8 text") from None
-    config, errors = _parse(text, path)
+    config, errors = _parse(text, path, check_camera)
     if not any(key.startswith("calibration.") for key, _, _ in errors):
         config.sections["calibration"]["loaded"], more = load_calibration(config.calibration)
         errors += more

@@ -154,8 +154,12 @@ class Daemon:
         self._lock = asyncio.Lock()
         server = None
         if self.status_addr is not None:
-            server = StatusServer(self, *self.status_addr)
-            self.status_port = await server.start()
+            try:
+                server = StatusServer(self, *self.status_addr)
+                self.status_port = await server.start()
+            except OSError as e:  # measuring matters more than the page
+                log.error("status page on %s:%d not available: %s", *self.status_addr, e)
+                server = None
         tasks = [asyncio.create_task(self._plc_loop(), name="plc"), asyncio.create_task(self._heartbeat_loop(), name="heartbeat")]
         self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
         if self.s.mode == "continuous":
@@ -401,16 +405,16 @@ class Daemon:
                 "error": int(h.error), "error_name": ErrorCode(h.error).name.lower(), "ack_id": h.ack_id,
                 "heartbeat": h.heartbeat, "mode": self.s.mode, "plc_connected": self.plc_up,
                 "camera_ok": not self.camera_error, "uptime_s": time.time() - self.started,
-                "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": _json_clean(self.last),
+                "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": json_clean(self.last),
                 "status_port": self.status_port}
 
 
-def _json_clean(v):
+def json_clean(v):
     """NaN and infinities become null, numpy scalars plain numbers: the snapshot is strict JSON."""
     if isinstance(v, dict):
-        return {k: _json_clean(x) for k, x in v.items()}
+        return {k: json_clean(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_json_clean(x) for x in v]
+        return [json_clean(x) for x in v]
     if isinstance(v, (float, np.floating)):
         return float(v) if np.isfinite(v) else None
     if isinstance(v, np.integer):
