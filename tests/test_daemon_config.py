@@ -54,6 +54,10 @@ colour = "red"
 mode = "sometimes"
 [status]
 port = "80"
+[logging]
+file = "no/such/dir/log.txt"
+[diagnostics]
+dir = "no/such/failed"
 """)
     text = open(path).read().replace('port = 1502', 'port = 70000\nword_order = "ABDC"\nresult_base = 5').replace('driver = "files"', 'driver = "usb"')
     text = text.replace('handeye = "handeye.json"', 'handeye = "missing.json"')
@@ -61,9 +65,10 @@ port = "80"
         config.parse(text, path)
     keys = {k for k, _, _ in e.value.errors}
     assert keys == {"plc2", "quality.max_rms_px", "quality.colour", "daemon.mode", "status.port", "plc.port",
-                    "plc.word_order", "plc.result_base", "camera.driver", "calibration.handeye"}
+                    "plc.word_order", "plc.result_base", "camera.driver", "calibration.handeye", "logging.file",
+                    "diagnostics.dir"}
     msg = str(e.value)
-    assert msg.startswith(path) and "plc.port = 70000: must be in 1..65535" in msg and "10 configuration error(s)" in msg
+    assert msg.startswith(path) and "plc.port = 70000: must be in 1..65535" in msg and "12 configuration error(s)" in msg
     assert "overlaps command block 0..13" in msg and "unknown key" in msg
 
 
@@ -115,3 +120,16 @@ def test_register_map_rejects_overlap_and_bad_order():
     with pytest.raises(ValueError, match="word order"):
         RegisterMap(0, 100, "ABDC")
     RegisterMap(37, 0)  # adjacent blocks are fine
+
+
+def test_example_config_matches_the_schema():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "packaging" / "cell.example.toml"
+    with pytest.raises(ConfigError) as e:
+        config.parse(path.read_text(), str(path))
+    # only what cannot exist on a development machine: the cell's own files
+    expected = {"calibration.camera", "calibration.field", "calibration.handeye"}
+    if not Path("/var/lib/photopose").is_dir():
+        expected.add("diagnostics.dir")
+    assert {k for k, _, _ in e.value.errors} == expected

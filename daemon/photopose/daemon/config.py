@@ -201,6 +201,12 @@ def _cross_checks(s: dict, raw: dict, check_camera: bool) -> list[tuple[str, Any
         p = cal[key]
         if p and not os.path.isfile(p):
             errors.append((f"calibration.{key}", raw["calibration"][key], f"file not found: {p}"))
+    log_file = s["logging"]["file"]
+    if log_file and not os.path.isdir(os.path.dirname(log_file)):
+        errors.append(("logging.file", raw["logging"]["file"], f"directory {os.path.dirname(log_file)} does not exist"))
+    diag = s["diagnostics"]["dir"]
+    if diag and not (os.path.isdir(diag) or os.path.isdir(os.path.dirname(diag))):
+        errors.append(("diagnostics.dir", raw["diagnostics"]["dir"], "neither it nor its parent directory exists"))
     cb, rb = plc["command_base"], plc["result_base"]
     if isinstance(cb, int) and isinstance(rb, int):
         from photopose.daemon.registers import COMMAND_LEN, RESULT_LEN

@@ -366,6 +366,9 @@ class Daemon:
             t0 = time.perf_counter_ns()
             outcome = await self._measure(self.commanded)
             seq = (seq + 1) & 0xFFFF
+            if self.result_valid:  # result valid drops while the values change under it
+                self.result_valid = False
+                await self._sync()
             self._publish(outcome, seq)
             written = await self._sync()
             self._record(outcome, seq, (time.perf_counter_ns() - t0) / 1e6 if written else None)
