@@ -1,30 +1,14 @@
-"""In-process fakes for the daemon's tests: a PLC register bank and a frame source.
-
-A stand-in for photopose.drivers.camera is installed only while that module has not
-landed on main; it carries just the names the daemon imports."""
+"""In-process fakes for the daemon's tests: a PLC register bank and a frame source, with the
+interfaces of photopose.drivers.modbus.ModbusClient and photopose.drivers.camera.FrameSource."""
 
 from __future__ import annotations
 
-import sys
 import threading
-import types
 
 import numpy as np
 
+from photopose.drivers.camera import CameraError
 from photopose.drivers.modbus import ModbusError
-
-try:
-    from photopose.drivers.camera import CameraError  # noqa: F401
-except ImportError:
-    class CameraError(Exception):
-        pass
-
-    drivers = sys.modules.setdefault("photopose.drivers", types.ModuleType("photopose.drivers"))
-    camera = types.ModuleType("photopose.drivers.camera")
-    camera.CameraError = CameraError
-    camera.open_source = lambda kind, **settings: None
-    sys.modules["photopose.drivers.camera"] = camera
-    drivers.camera = camera
 
 
 class FakePlc:

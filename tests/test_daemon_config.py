@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-import daemon_fakes  # noqa: F401  (installs driver stand-ins when missing)
 from photopose.daemon import config
 from photopose.daemon.config import ConfigError
 from photopose.daemon.registers import RESULT_LEN, VALUES_LEN, ErrorCode, Header, RegisterMap, Status, Values
@@ -76,7 +75,11 @@ def test_required_keys_and_driver_specific_keys(tmp_path):
     with pytest.raises(ConfigError) as e:
         config.parse('[camera]\ndriver = "aravis"\n', str(tmp_path / "c.toml"))
     keys = {k for k, _, _ in e.value.errors}
-    assert {"calibration.camera", "calibration.field", "calibration.handeye"} <= keys
+    assert keys == {"camera.driver", "calibration.camera", "calibration.field", "calibration.handeye"}
+    assert "setting 'address' is required" in str(e.value), "the driver checks its own settings"
+    with pytest.raises(ConfigError) as e:
+        config.parse('[camera]\ndriver = "aravis"\naddress = "127.0.0.5"\nexposure = 5\n', str(tmp_path / "c.toml"))
+    assert "unknown setting(s) exposure" in str(e.value)
     with pytest.raises(ConfigError) as e:
         config.parse('[camera]\ndriver = "files"\npath = "nothing*.png"\n[calibration]\ncamera=1\nfield="f"\nhandeye="h"\nbits=13', str(tmp_path / "c.toml"))
     errors = {k: why for k, _, why in e.value.errors}

@@ -21,22 +21,24 @@ from photopose import Pose
 from photopose.daemon import app, config
 from photopose.daemon.registers import ErrorCode, Status
 from photopose.drivers.camera import CameraError, open_source
+from photopose.io import read_pose_json
 from photopose_mocks.cell import cell_toml, sim_cell, write_calibration
 from photopose_mocks.plc import MockPlc
 from photopose_mocks.scenes import look_at
 from test_daemon_loop import until
 
-# One calibration station with the tracker's noise (15 µm + 6 µm/m on CP1–CP3, 180 mm
-# apart) leaves about 0.01° in attitude and a few hundredths of a mm at the control point
-# (issue 5); the daemon must not add to that.
-POSITION_TOL_MM = 0.08
-ANGLE_TOL_DEG = 0.03
+# The answer must be as good as the calibration allows. Against the "floor" of issue 5 (the
+# true camera pose through the calibrated hand-eye transform, i.e. an exact resection): the
+# resection of a 5 MP frame at ~1.1 m adds about 0.01 mm and 0.0005°. Against the truth, the
+# hand-eye calibration from four stations with the tracker's noise adds about 0.04 mm and 0.015°.
+FLOOR_TOL_MM, FLOOR_TOL_DEG = 0.03, 0.002
+TRUTH_TOL_MM, TRUTH_TOL_DEG = 0.08, 0.03
 
 
 @pytest.fixture(scope="module")
 def cell(tmp_path_factory):
     directory = tmp_path_factory.mktemp("cell")
-    c = sim_cell(seed=5, n_waypoints=3)
+    c = sim_cell(seed=5, n_waypoints=3, n_stations=4)
     return c, write_calibration(c, str(directory / "cal"), seed=5), directory
 
 
@@ -76,6 +78,7 @@ def get(url: str):
 def test_cell_answers_and_faults(cell, tmp_path, arun):
     c, paths, _ = cell
     diag = tmp_path / "failed"
+    M_from_P = read_pose_json(paths["handeye"])
 
     async def main():
         async with MockPlc(word_order="CDAB") as plc:
@@ -95,9 +98,10 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
                     r = a.result
                     assert r.valid and not r.fault and r.error_code == 0, daemon.last
                     measured = Pose.from_opk(*r.pose)
+                    floor = c.W_from_P(i) @ M_from_P.inverse()
+                    assert np.linalg.norm(measured.t - floor.t) < FLOOR_TOL_MM and angle_deg(measured, floor) < FLOOR_TOL_DEG
                     truth = c.actual[i]
-                    assert np.linalg.norm(measured.t - truth.t) < POSITION_TOL_MM
-                    assert angle_deg(measured, truth) < ANGLE_TOL_DEG
+                    assert np.linalg.norm(measured.t - truth.t) < TRUTH_TOL_MM and angle_deg(measured, truth) < TRUTH_TOL_DEG
                     # the correction brings the measured pose to the commanded one
                     np.testing.assert_allclose(np.array(r.correction[:3]), c.commanded[i].t - measured.t, atol=2e-3)
                     assert r.points >= 6 and 0 < r.rms_px < 0.5 and all(0 < s < 0.1 for s in r.sigma)
@@ -118,7 +122,7 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
 
                 # a frame with too few targets: refused, NaN values, the frame kept for diagnosis
                 eye = c.W_from_P(0).t
-                source.set_pose(look_at(eye, eye + np.array([3000.0, 0, 0])))
+                source.set_pose(look_at(eye, eye + np.array([0, 0, 2000.0])))  # away from the field
                 rid = plc.request(c.commanded[0].opk())
                 r = (await plc.wait_answer(rid, timeout_s=60)).result
                 assert r.status == Status.READY | Status.FAULT and r.error_code == ErrorCode.TOO_FEW_TARGETS

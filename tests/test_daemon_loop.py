@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-import daemon_fakes as fakes  # noqa: F401  (installs driver stand-ins when missing)
+import daemon_fakes as fakes
 from photopose import Pose
 from photopose.daemon.measure import Outcome
 from photopose.daemon.registers import ErrorCode, RegisterMap, Status, Values

@@ -90,7 +90,10 @@ def write_calibration(cell: SimCell, directory: str, seed: int = 0) -> dict:
 
 def cell_toml(paths: dict, *, plc_port: int, word_order: str = "ABCD", driver: str = "mock", frames_glob: str | None = None, status_port: int = 0,
               status_enabled: bool = True, diagnostics_dir: str | None = None, extra: str = "") -> str:
-    """The daemon's config for the simulated cell."""
+    """The daemon's config for the simulated cell (absolute paths: it may be written anywhere)."""
+    paths = {k: os.path.abspath(v) for k, v in paths.items() if k in ("camera", "field", "handeye")}
+    frames_glob = frames_glob and os.path.abspath(frames_glob)
+    diagnostics_dir = diagnostics_dir and os.path.abspath(diagnostics_dir)
     camera = f'driver = "{driver}"\n' + (f'path = "{frames_glob}"\n' if frames_glob else "")
     diag = f'[diagnostics]\ndir = "{diagnostics_dir}"\nmax_mb = 50\n' if diagnostics_dir else ""
     return f"""[camera]

@@ -61,7 +61,7 @@ async def _run_cell(args, cell, paths) -> dict:
                 await asyncio.sleep(HEARTBEAT_S)
             _say(args, f"daemon ready (status page http://127.0.0.1:{daemon.status_port}/), mock PLC on 127.0.0.1:{plc.port}\n")
             _say(args, f"{'':>7} {'id':>3} {'status':<22}" + "".join(f"{h:>9}" for h in ("x", "y", "z", "ω", "φ", "κ"))
-                 + f"  {'|err| mm':>8} {'err deg':>8} {'RMS px':>6} {'pts':>4} {'ms':>6}")
+                 + f"  {'|err| mm':>8} {'err deg':>8} {'|corr| mm':>9} {'RMS px':>6} {'pts':>4} {'ms':>6}")
             n = len(cell.commanded)
             for i in range(n + 1):
                 if i < n:
@@ -69,7 +69,7 @@ async def _run_cell(args, cell, paths) -> dict:
                     commanded = cell.commanded[i].opk()
                 else:  # the last one looks away from the field: refused, never a pose
                     eye = cell.W_from_P(0).t
-                    source.set_pose(look_at(eye, eye + np.array([2000.0, 0, 0])))
+                    source.set_pose(look_at(eye, eye + np.array([0, 0, 2000.0])))
                     commanded = cell.commanded[0].opk()
                 rid = plc.request(commanded)
                 ans = await plc.wait_answer(rid, timeout_s=120)
@@ -92,7 +92,8 @@ async def _run_cell(args, cell, paths) -> dict:
                         err = f"  {row['err_mm']:8.4f} {row['err_deg']:8.5f}"
                 rows.append(row)
                 label = f"[{i + 1}/{n + 1}]"
-                _say(args, f"{label:>7} {rid:>3} {status:<22}{_fmt6(pose)}{err or ' ' * 18} {r.rms_px:6.3f} {r.points:>4} {row['latency_ms']:6.0f}")
+                corr = float(np.linalg.norm(r.correction[:3]))
+                _say(args, f"{label:>7} {rid:>3} {status:<22}{_fmt6(pose)}{err or ' ' * 18} {corr:9.4f} {r.rms_px:6.3f} {r.points:>4} {row['latency_ms']:6.0f}")
         finally:
             stop.set()
             await task
@@ -109,7 +110,10 @@ def run(args) -> int:
     os.makedirs(args.out, exist_ok=True)
     t_start = time.monotonic()
     _say(args, f"photopose demo: a simulated cell (seed {args.seed}), files in {args.out}/")
-    cell = sim_cell(args.seed, args.waypoints)
+    from photopose.daemon import logs
+
+    logs.setup("info", file=os.path.abspath(os.path.join(args.out, "daemon.log")))  # the terminal is the table's
+    cell = sim_cell(args.seed, args.waypoints, n_stations=4)
     paths = write_calibration(cell, os.path.join(args.out, "calibration"), seed=args.seed)
     he = paths["handeye_report"]
     true = cell.stations.M_from_P
@@ -147,8 +151,9 @@ def run(args) -> int:
                f"duplicated {plc['duplicated']}, non-atomic {plc['non_atomic']}, stale {plc['stale']}, "
                f"longest heartbeat gap {plc['heartbeat_max_gap_s'] * 1e3:.0f} ms")
     lat = snap["latency_ms"]
-    _say(args, f"daemon latency (request seen → result written, rendering included): median {lat.get('p50', float('nan')):.0f} ms")
+    _say(args, f"daemon latency (request seen → result written, the mock camera's rendering included): median {lat.get('p50', float('nan')):.0f} ms")
     _say(args, f"HTML report: {report}" if ev_status == 0 else f"photopose evaluate failed ({ev_status})")
+    _say(args, f"daemon log: {os.path.join(args.out, 'daemon.log')}; failed frames: {os.path.join(args.out, 'failed')}/")
     _say(args, f"done in {time.monotonic() - t_start:.0f} s")
     if args.json:
         from photopose.cli import emit

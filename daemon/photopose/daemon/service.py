@@ -169,10 +169,16 @@ class Daemon:
         try:
             await stop.wait()
         finally:
-            for t in tasks + [self._camera_task, self._request_task]:
-                if t is not None:
-                    t.cancel()
-            await asyncio.gather(*(t for t in tasks + [self._camera_task, self._request_task] if t is not None), return_exceptions=True)
+            tasks.append(self._camera_task)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            if self._request_task is not None:
+                # A request being answered is finished (or runs into its timeouts) first.
+                done, _ = await asyncio.wait([self._request_task], timeout=self.s.grab_timeout_s + self.s.measure_timeout_s + 2)
+                if not done:
+                    self._request_task.cancel()
+                    await asyncio.gather(self._request_task, return_exceptions=True)
             if server is not None:
                 await server.close()
             await self._shutdown()
@@ -180,9 +186,11 @@ class Daemon:
     async def _shutdown(self) -> None:
         if self.plc_up:
             try:  # tell the PLC we are gone: no READY, heartbeat stops
-                header = self._header()
-                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr,
-                                                      self.s.regmap.encode_header(Header(header.status & ~(Status.READY | Status.BUSY), header.ack_id, header.error, header.heartbeat))), 2.0)
+                if self._pending_values is not None:
+                    await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values), 2.0)
+                h = self._header()
+                header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
+                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr, self.s.regmap.encode_header(header)), 2.0)
             except (asyncio.TimeoutError, *_PLC_ERRORS):
                 pass
         loop = asyncio.get_running_loop()
@@ -258,9 +266,8 @@ class Daemon:
     async def _answer(self, request, seen_ns: int) -> None:
         if request.command == Command.RESET:
             self.latched_error = ErrorCode.NONE
-            if self.s.mode != "continuous":
-                self.ack_id = request.request_id
-                self.result_valid = False
+            if self.s.mode != "continuous":  # an answer like any other: NaN values, then the id
+                self._publish(Outcome(False), request.request_id)
             await self._sync()
             log.info("fault reset", extra={"event": "reset", "request_id": request.request_id})
             return
