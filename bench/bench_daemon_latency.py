@@ -45,17 +45,15 @@ async def _serve(tmp: str, paths: dict, frames_glob: str, cell, n_requests: int)
         try:
             while not plc.result().ready:
                 await asyncio.sleep(0.01)
-            timings = []
             for i in range(n_requests):
                 rid = plc.request(cell.commanded[i % len(cell.commanded)].opk())
                 ans = await plc.wait_answer(rid, timeout_s=10)
                 if not ans.result.valid:
-                    raise RuntimeError(f"request {rid} refused with error {ans.result.error_code}: {daemon.last.get('reason')}")
-                timings.append(dict(daemon.last["timing_ms"]))
+                    raise RuntimeError(f"request {rid} refused with error {ans.result.error_code}")
         finally:
             stop.set()
             await task
-        return list(daemon.latency_ms), plc.report(), daemon.snapshot(), timings
+        return list(daemon.latency_ms), plc.report(), daemon.snapshot(), [h[3] for h in daemon.history]
 
 
 def _write_frame(path: str, image) -> None:

@@ -76,9 +76,10 @@ def main() -> int:
     p.add_argument("--rate-hz", type=float, default=10.0)
     p.add_argument("--frames", type=int, default=8)
     p.add_argument("--seed", type=int, default=4)
+    p.add_argument("--format", default="tif", choices=("png", "tif"), help="frame files (tif: uncompressed, fastest to replay)")
     args = p.parse_args()
 
-    from photopose.imageio import write_image
+    from bench_daemon_latency import _write_frame
     from photopose_mocks.cell import sim_cell, write_calibration
     from photopose_mocks.render import render_frame
 
@@ -88,10 +89,10 @@ def main() -> int:
         frames = os.path.join(tmp, "frames")
         os.makedirs(frames)
         for i in range(args.frames):
-            write_image(os.path.join(frames, f"f{i:03d}.png"), render_frame(cell.camera, cell.W_from_P(i), cell.scene, seed=i).image)
-        r = asyncio.run(soak(tmp, paths, os.path.join(frames, "*.png"), cell, args.minutes, args.rate_hz))
+            _write_frame(os.path.join(frames, f"f{i:03d}.{args.format}"), render_frame(cell.camera, cell.W_from_P(i), cell.scene, seed=i).image)
+        r = asyncio.run(soak(tmp, paths, os.path.join(frames, f"*.{args.format}"), cell, args.minutes, args.rate_hz))
     rep, mem = r["report"], r["memory"]
-    print(f"soak: {args.rate_hz:g} Hz for {args.minutes:g} min, 5 MP frames from the files driver")
+    print(f"soak: {args.rate_hz:g} Hz for {args.minutes:g} min, 5 MP {args.format} frames from the files driver")
     print(f"requests {rep['requested']}, answered {rep['answered']}, missed {len(rep['missed'])}, duplicated {len(rep['duplicated'])}, "
           f"unexpected {len(rep['unexpected'])}, non-atomic {len(rep['non_atomic'])}, stale {len(rep['stale'])}, refused {r['refused']}")
     print(f"requests issued late (answer slower than the period): {r['late']}")

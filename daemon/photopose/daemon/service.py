@@ -29,7 +29,7 @@ from photopose.drivers.modbus import ModbusError
 log = logging.getLogger("photopose.daemon")
 
 _PLC_ERRORS = (ModbusError, OSError)
-HEARTBEAT_S = 0.1
+HEARTBEAT_S = 0.05  # well inside the 200 ms the PLC may rely on, even on a loaded PC
 
 
 @dataclass
@@ -98,6 +98,7 @@ class Daemon:
         self._request_task: asyncio.Task | None = None
         self.stats = collections.Counter()
         self.latency_ms: collections.deque = collections.deque(maxlen=1000)
+        self.history: collections.deque = collections.deque(maxlen=1000)  # (ok, error, latency_ms, timing_ms) per answer
         self.last: dict = {}
         self.last_frame = None  # (image, detections) of the last measured frame, for the status page
         self.started = time.time()
@@ -299,6 +300,7 @@ class Daemon:
         self.stats["ok" if outcome.ok else f"error_{int(outcome.error)}"] += 1
         if latency_ms is not None:
             self.latency_ms.append(latency_ms)
+        self.history.append((outcome.ok, int(outcome.error), latency_ms, outcome.timing_ms))
         self.last = {"request_id": ack_id, "ok": outcome.ok, "error": int(outcome.error), "reason": outcome.reason,
                      "pose": outcome.values.pose.tolist(), "correction": outcome.values.correction.tolist(),
                      "rms_px": outcome.values.rms_px, "n_points": outcome.values.n_points,
