@@ -1,7 +1,7 @@
 """Soak: the daemon answering the mock PLC at 10 Hz for --minutes (default 10), 5 MP frames
 from the files driver. Reports missed and duplicated answers (judged by the mock PLC),
 refused answers, the heartbeat's longest gap, and the process's resident memory over time
-(daemon and mock PLC share the process; the mock keeps one small record per answer).
+(daemon and mock PLC share the process; the mock's records are judged and dropped every 30 s).
 
     .venv/bin/python bench/bench_daemon_soak.py [--minutes 10] [--rate-hz 10]
 """
@@ -26,6 +26,17 @@ def rss_mb() -> float:
     return float("nan")
 
 
+def _add(a: dict | None, b: dict) -> dict:
+    """Two of the mock PLC's reports as one (counts and id lists added, worst latency and gap)."""
+    if a is None:
+        return b
+    out = {k: a[k] + b[k] for k in ("requested", "answered", "missed", "duplicated", "unexpected", "rewrites", "non_atomic", "stale")}
+    out["heartbeat_max_gap_s"] = max(x for x in (a["heartbeat_max_gap_s"], b["heartbeat_max_gap_s"], 0) if x is not None)
+    lat = [x for x in (a["latency_s"], b["latency_s"]) if x]
+    out["latency_s"] = {"median": float(np.median([x["median"] for x in lat])), "max": max(x["max"] for x in lat)} if lat else None
+    return out
+
+
 async def soak(tmp, paths, frames_glob, cell, minutes: float, rate_hz: float) -> dict:
     from photopose.daemon import app, config
     from photopose_mocks.cell import cell_toml
@@ -39,7 +50,7 @@ async def soak(tmp, paths, frames_glob, cell, minutes: float, rate_hz: float) ->
         daemon = app.build(config.load(cfg_path))
         stop = asyncio.Event()
         task = asyncio.create_task(daemon.run(stop))
-        memory, refused, late = [], 0, 0
+        memory, refused, late, totals = [], 0, 0, None
         try:
             while not plc.result().ready:
                 await asyncio.sleep(0.01)
@@ -55,6 +66,9 @@ async def soak(tmp, paths, frames_glob, cell, minutes: float, rate_hz: float) ->
                 except TimeoutError:
                     pass  # counted as missed by the mock's report
                 if time.monotonic() >= next_mem:
+                    # The mock's records are judged and dropped, so memory shows the daemon's.
+                    totals = _add(totals, plc.report())
+                    plc.clear()
                     memory.append((time.monotonic() - t_start, rss_mb()))
                     next_mem += 30.0
                 next_t += period
@@ -67,7 +81,7 @@ async def soak(tmp, paths, frames_glob, cell, minutes: float, rate_hz: float) ->
         finally:
             stop.set()
             await task
-        return {"report": plc.report(), "memory": memory, "refused": refused, "late": late, "snapshot": daemon.snapshot()}
+        return {"report": _add(totals, plc.report()), "memory": memory, "refused": refused, "late": late, "snapshot": daemon.snapshot()}
 
 
 def main() -> int:
@@ -96,7 +110,7 @@ def main() -> int:
     print(f"requests {rep['requested']}, answered {rep['answered']}, missed {len(rep['missed'])}, duplicated {len(rep['duplicated'])}, "
           f"unexpected {len(rep['unexpected'])}, non-atomic {len(rep['non_atomic'])}, stale {len(rep['stale'])}, refused {r['refused']}")
     print(f"requests issued late (answer slower than the period): {r['late']}")
-    print(f"PLC-side latency median {rep['latency_s']['median'] * 1e3:.1f} ms, max {rep['latency_s']['max'] * 1e3:.1f} ms; "
+    print(f"PLC-side latency median (of 30 s medians) {rep['latency_s']['median'] * 1e3:.1f} ms, max {rep['latency_s']['max'] * 1e3:.1f} ms; "
           f"heartbeat max gap {rep['heartbeat_max_gap_s'] * 1e3:.0f} ms")
     print("resident memory (MB) at t (s): " + ", ".join(f"{t:.0f}:{m:.1f}" for t, m in mem))
     if len(mem) >= 3:
