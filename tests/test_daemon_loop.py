@@ -260,3 +260,15 @@ def test_json_logs(capsys):
         logging.getLogger("photopose").removeHandler(handler)
     line = json.loads(capsys.readouterr().err.strip().splitlines()[-1])
     assert line["message"] == "answered 5" and line["event"] == "answer" and line["pose"] == [1.0, None] and line["level"] == "info"
+
+
+def test_measurer_refuses_a_frame_of_another_camera():
+    import photopose
+    from photopose.daemon.config import Calibration
+    from photopose.daemon.measure import Gate, Measurer
+    from photopose.io import TargetField
+    from photopose_mocks.scenes import sample_camera
+
+    cal = Calibration(photopose.Camera.from_dict(sample_camera()), TargetField(np.arange(3), np.zeros((3, 3))), Pose(), 14)
+    out = Measurer(cal, Gate()).measure(np.zeros((480, 640), np.uint8), None, None)
+    assert not out.ok and out.error == ErrorCode.CONFIGURATION and "frame is 640x480 px" in out.reason

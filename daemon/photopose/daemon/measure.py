@@ -61,7 +61,8 @@ class Measurer:
 
         cam = self.cal.camera
         if image.ndim != 2 or image.shape != (cam.height, cam.width):
-            return Outcome.failed(ErrorCode.CONFIGURATION, f"frame is {image.shape[::-1]} px but the camera file says {cam.width}x{cam.height}")
+            size = "x".join(map(str, image.shape[::-1]))
+            return Outcome.failed(ErrorCode.CONFIGURATION, f"frame is {size} px but the camera file says {cam.width}x{cam.height}")
         g = self.gate
         gates = dict(min_targets=g.min_points, max_rms_px=g.max_rms_px, max_sigma_mm=g.max_sigma_mm, max_sigma_deg=g.max_sigma_deg)
         t0 = time.perf_counter()
