@@ -136,3 +136,15 @@ def test_example_config_matches_the_schema():
     if not Path("/var/lib/photopose").is_dir():
         expected.add("diagnostics.dir")
     assert {k for k, _, _ in e.value.errors} == expected
+
+
+def test_tracker_section_optional_and_checked(tmp_path):
+    path = write_cell(tmp_path)
+    assert config.parse(open(path).read(), path).tracker["enabled"] is False
+    cfg = config.parse(open(path).read() + '[tracker]\nkind = "ascii"\nhost = "127.0.0.1"\nport = 5000\nrequired = true\n', path)
+    assert cfg.tracker["enabled"] and cfg.tracker["settings"] == {"host": "127.0.0.1", "port": 5000} and cfg.tracker["point"] == "CP1"
+    with pytest.raises(ConfigError) as e:
+        config.parse(open(path).read() + '[tracker]\nport = 5000\n', path)
+    assert [k for k, _, _ in e.value.errors] == ["tracker.kind"]
+    with pytest.raises(ConfigError, match="bad tracker settings"):
+        config.parse(open(path).read() + '[tracker]\nkind = "ascii"\nport = 5000\n', path)

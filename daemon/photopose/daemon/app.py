@@ -35,8 +35,13 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
     diagnostics = Diagnostics(diag["dir"], int(diag["max_mb"] * 1e6)) if diag["dir"] else None
     st = config.status
     status_addr = (st["host"], st["port"]) if st["enabled"] else None
+    tracker = None
+    if config.tracker["enabled"]:
+        from photopose.drivers.tracker import open_tracker
+
+        tracker = open_tracker(config.tracker["kind"], **config.tracker["settings"])
     return Daemon(Settings.from_config(config), plc, source, Measurer(config.calibration["loaded"], Gate.from_config(config)),
-                  diagnostics, status_addr)
+                  diagnostics, status_addr, tracker)
 
 
 def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:

@@ -72,6 +72,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "prior_max_deg": (_NUM, 5.0, _positive),
         "reconnect_max_s": (_NUM, 5.0, _positive),
     },
+    "tracker": {  # optional: present means a laser tracker checks each answer
+        "kind": (str, None, _choice("ascii", "emscon")),
+        "point": (str, "CP1", lambda v: None if v else "must not be empty"),  # the reflector at M's origin
+        "required": (bool, False, None),  # without the tracker the daemon is not ready (error 8)
+        "timeout_ms": (int, 2000, _range(1, 60000)),
+        # any other key is a setting of photopose.drivers.tracker.open_tracker (host, port, device, …)
+    },
     "status": {
         "enabled": (bool, True, None),
         "host": (str, "127.0.0.1", None),
@@ -153,7 +160,7 @@ def _parse(text: str, path: str, check_camera: bool = True) -> tuple[Config, lis
         given = raw.get(sname, {}) if isinstance(raw.get(sname, {}), dict) else {}
         out = {}
         for key in given:
-            if sname == "camera" and key not in keys:
+            if sname in ("camera", "tracker") and key not in keys:
                 out.setdefault("settings", {})[key] = given[key]
             elif key not in keys:
                 errors.append((f"{sname}.{key}", given[key], "unknown key (known: " + ", ".join(keys) + ")"))
@@ -201,6 +208,19 @@ def _cross_checks(s: dict, raw: dict, check_camera: bool) -> list[tuple[str, Any
         p = cal[key]
         if p and not os.path.isfile(p):
             errors.append((f"calibration.{key}", raw["calibration"][key], f"file not found: {p}"))
+    trk = s["tracker"]
+    trk.setdefault("settings", {})
+    trk["enabled"] = "tracker" in raw
+    if trk["enabled"]:
+        if not trk["kind"]:
+            errors.append(("tracker.kind", _MISSING, "required in a [tracker] section"))
+        elif trk["kind"] in ("ascii", "emscon"):
+            from photopose.drivers.tracker import open_tracker
+
+            try:
+                open_tracker(trk["kind"], **trk["settings"])  # checks the settings, connects nothing
+            except (KeyError, TypeError, ValueError) as e:
+                errors.append(("tracker.kind", trk["kind"], f"bad tracker settings {trk['settings']}: {e!r}"))
     log_file = s["logging"]["file"]
     if log_file and not os.path.isdir(os.path.dirname(log_file)):
         errors.append(("logging.file", raw["logging"]["file"], f"directory {os.path.dirname(log_file)} does not exist"))

@@ -52,6 +52,7 @@ class ErrorCode(enum.IntEnum):
     CONFIGURATION = 5
     UNKNOWN_COMMAND = 6
     INTERNAL = 7
+    TRACKER = 8
 
 
 @dataclass(frozen=True)

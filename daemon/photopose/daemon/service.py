@@ -43,13 +43,16 @@ class Settings:
     prior_max_mm: float = 50.0
     prior_max_deg: float = 5.0
     reconnect_max_s: float = 5.0
+    tracker_point: str = "CP1"
+    tracker_required: bool = False
+    tracker_timeout_s: float = 2.0
 
     @classmethod
     def from_config(cls, config) -> "Settings":
-        p, d = config.plc, config.daemon
+        p, d, t = config.plc, config.daemon, config.tracker
         return cls(RegisterMap(p["command_base"], p["result_base"], p["word_order"]), p["poll_ms"] / 1e3, d["mode"],
                    config.camera["timeout_ms"] / 1e3, d["measure_timeout_ms"] / 1e3, d["prior_max_age_s"],
-                   d["prior_max_mm"], d["prior_max_deg"], d["reconnect_max_s"])
+                   d["prior_max_mm"], d["prior_max_deg"], d["reconnect_max_s"], t["point"], t["required"], t["timeout_ms"] / 1e3)
 
 
 class Backoff:
@@ -69,8 +72,11 @@ class Daemon:
     `source` is a photopose.drivers.camera.FrameSource (opened by the daemon), `measurer` has
     measure(image, commanded, prior) -> Outcome; `diagnostics` (optional) has save(frame, outcome, info)."""
 
-    def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None):
+    def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None,
+                 tracker=None):
         self.s = settings
+        self.tracker = tracker  # photopose.drivers.tracker.TrackerSource, optional
+        self._tracker_tasks: set[asyncio.Task] = set()
         self.status_addr = status_addr
         self.status_port: int | None = None
         self.plc, self.source, self.measurer, self.diagnostics = plc, source, measurer, diagnostics
@@ -105,7 +111,11 @@ class Daemon:
 
     # -- the PLC's view ----------------------------------------------------------------
     def device_error(self) -> ErrorCode:
-        return self.camera_error
+        if self.camera_error:
+            return self.camera_error
+        if self.s.tracker_required and not (self.tracker is not None and self.tracker.connected):
+            return ErrorCode.TRACKER
+        return ErrorCode.NONE
 
     def _header(self) -> Header:
         err = self.device_error() or self.latched_error
@@ -165,6 +175,8 @@ class Daemon:
         self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
         if self.s.mode == "continuous":
             tasks.append(asyncio.create_task(self._stream_loop(), name="stream"))
+        if self.tracker is not None:
+            tasks.append(asyncio.create_task(self._tracker_loop(), name="tracker"))
         if ready is not None:
             ready.set()
         try:
@@ -180,6 +192,11 @@ class Daemon:
                 if not done:
                     self._request_task.cancel()
                     await asyncio.gather(self._request_task, return_exceptions=True)
+            for t in self._tracker_tasks:
+                t.cancel()
+            await asyncio.gather(*self._tracker_tasks, return_exceptions=True)
+            if self.tracker is not None:
+                await self.tracker.close()
             if server is not None:
                 await server.close()
             await self._shutdown()
@@ -274,7 +291,11 @@ class Daemon:
             return
         self.busy, self.result_valid = True, False
         await self._sync()
+        tracked = None
         if request.command == Command.MEASURE:
+            if self.tracker is not None and self.tracker.connected and not self.device_error():
+                # measured while the frame is taken, judged after the answer: no latency added
+                tracked = asyncio.create_task(self.tracker.measure(self.s.tracker_point, timeout_s=self.s.tracker_timeout_s))
             outcome = await self._measure(request.commanded)
         else:
             outcome = Outcome.failed(ErrorCode.UNKNOWN_COMMAND, f"unknown command {request.command}")
@@ -283,6 +304,10 @@ class Daemon:
         written = await self._sync()
         latency_ms = (time.perf_counter_ns() - seen_ns) / 1e6
         self._record(outcome, request.request_id, latency_ms if written else None)
+        if tracked is not None:
+            task = asyncio.create_task(self._tracker_check(tracked, outcome, request.request_id))
+            self._tracker_tasks.add(task)
+            task.add_done_callback(self._tracker_tasks.discard)
 
     def _publish(self, outcome: Outcome, ack_id: int) -> None:
         """Sets the state of an answer; the next _sync writes its values, then its header."""
@@ -327,8 +352,8 @@ class Daemon:
 
     async def _measure(self, commanded: np.ndarray | None) -> Outcome:
         """Trigger, grab, compute. Never raises: every failure is an Outcome with its code."""
-        if self.camera_error:
-            return Outcome.failed(self.camera_error, "camera not available")
+        if self.device_error():
+            return Outcome.failed(self.device_error(), "camera not available" if self.camera_error else "tracker not connected")
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
         try:
@@ -369,7 +394,7 @@ class Daemon:
         with the next sequence number in the acknowledged-id register."""
         seq = self.ack_id
         while True:
-            if self.camera_error or not self.plc_up:
+            if self.device_error() or not self.plc_up:
                 await asyncio.sleep(0.05)
                 continue
             t0 = time.perf_counter_ns()
@@ -408,6 +433,52 @@ class Daemon:
         log.info("camera open", extra={"event": "camera_open"})
         await self._sync()
 
+    # -- tracker ----------------------------------------------------------------------
+    async def _tracker_loop(self) -> None:
+        """Opens the tracker with back-off; the source then reconnects by itself, and this
+        loop tells the PLC when a required tracker comes and goes."""
+        from photopose.drivers.tracker import TrackerError
+
+        backoff = Backoff(0.2, self.s.reconnect_max_s)
+        while True:
+            try:
+                await self.tracker.open()
+                break
+            except (TrackerError, OSError) as e:
+                delay = backoff()
+                log.warning("tracker open failed (%s), retry in %.1f s", e, delay, extra={"event": "tracker_open_failed"})
+                await asyncio.sleep(delay)
+        was = None
+        while True:
+            now = self.tracker.connected
+            if now != was:
+                log.log(logging.INFO if now else logging.WARNING, "tracker %s", "connected" if now else "link lost",
+                        extra={"event": "tracker_connected" if now else "tracker_lost"})
+                if not now:
+                    self.stats["tracker_lost"] += 1
+                was = now
+                await self._sync()
+            await asyncio.sleep(HEARTBEAT_S)
+
+    async def _tracker_check(self, tracked: asyncio.Task, outcome: Outcome, request_id: int) -> None:
+        """The tracker's reflector at M's origin against the answer's position: an independent
+        check, logged and shown on the status page (the PLC's answer does not wait for it)."""
+        from photopose.drivers.tracker import TrackerError
+
+        try:
+            point = await tracked
+        except (TrackerError, asyncio.TimeoutError, TimeoutError) as e:
+            self.stats["tracker_errors"] += 1
+            log.warning("tracker check of %d failed: %s", request_id, e, extra={"event": "tracker_failed"})
+            return
+        entry = {"request_id": request_id, "point": point.name, "xyz": list(point.xyz), "sigma": list(point.sigma)}
+        if outcome.ok:
+            entry["diff_mm"] = float(np.linalg.norm(np.array(point.xyz) - outcome.W_from_M.t))
+        if self.last.get("request_id") == request_id:
+            self.last["tracker"] = entry
+        log.info("tracker check of %d: %s", request_id, f"{entry['diff_mm']:.4f} mm" if "diff_mm" in entry else "no pose",
+                 extra={"event": "tracker_check", **entry})
+
     # -- status -----------------------------------------------------------------------
     def snapshot(self) -> dict:
         h = self._header()
@@ -417,6 +488,7 @@ class Daemon:
                 "error": int(h.error), "error_name": ErrorCode(h.error).name.lower(), "ack_id": h.ack_id,
                 "heartbeat": h.heartbeat, "mode": self.s.mode, "plc_connected": self.plc_up,
                 "camera_ok": not self.camera_error, "uptime_s": time.time() - self.started,
+                "tracker_connected": None if self.tracker is None else self.tracker.connected,
                 "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": json_clean(self.last),
                 "status_port": self.status_port}
 
