@@ -41,13 +41,14 @@ def _detect_all(paths: list[str], bits: int):
             det = detect(image, bits=bits)
         except ValueError as e:
             raise InputError(path, f"detection failed: {e}") from None
-        out.append(ImageTargets(path, np.asarray(det.ids, dtype=np.int64), np.asarray(det.xy, dtype=float)))
+        out.append(ImageTargets.from_detections(path, det))
     return out
 
 
 def run(args) -> int:
     from photopose.cli import emit
-    from photopose.io import read_points, write_field, write_json
+    from photopose import camera_from_dict, write_camera
+    from photopose.io import read_points, write_field
     from photopose.survey import SurveyOptions, read_camera_dict, survey
 
     if args.camera_out and not args.self_calibrate:
@@ -75,7 +76,7 @@ def run(args) -> int:
     # All inputs were good and the block adjusted: write the outputs, each atomically.
     write_field(args.out, res.field)
     if args.camera_out:
-        write_json(args.camera_out, res.camera)
+        write_camera(args.camera_out, camera_from_dict(res.camera))
 
     s = res.bundle.summary
     sig = np.linalg.norm(res.field.sigma, axis=1) if res.field.sigma is not None else np.array([np.nan])
@@ -93,6 +94,7 @@ def run(args) -> int:
                    for name, rms in res.image_rms_px.items()],
         "point_sigma_mm": {"rms": float(np.sqrt(np.mean(sig**2))), "median": float(np.median(sig)), "max": float(np.max(sig))},
         "datum": res.datum,
+        "relative_orientation": res.relative_orientation,
         "outliers": res.outliers,
         "camera": res.camera if args.self_calibrate else None,
         "warnings": res.warnings,
@@ -100,6 +102,8 @@ def run(args) -> int:
     }
     lines = [f"survey: {data['n_images']} images, {res.n_coded} coded + {res.n_plain} plain targets, "
              f"image RMS {s.rms_px:.4f} px (sigma0 {s.sigma0_px:.4f} px), {len(res.outliers)} outlier observations"]
+    ro = res.relative_orientation
+    lines.append(f"  start pair {ro['images'][0]} + {ro['images'][1]}: {ro['method']}, RMS {ro['rms_px']:.2f} px (start camera)")
     for r in res.rejected_images:
         lines.append(f"  rejected {r['image']}: {r['reason']}")
     lines += [f"  {name}: RMS {rms:.4f} px" for name, rms in res.image_rms_px.items()]

@@ -26,11 +26,14 @@ import abc
 import asyncio
 import contextlib
 import dataclasses
+import logging
 import math
 import re
 import time
 from dataclasses import dataclass
 from typing import Sequence
+
+log = logging.getLogger(__name__)
 
 # --- messages -----------------------------------------------------------------------------
 
@@ -304,25 +307,27 @@ class _SerialLink(Link):
 
     def __init__(self, port):
         self._port = port
+        self._ready: asyncio.Future | None = None
 
     async def read(self) -> bytes:
         import serial
 
         loop = asyncio.get_running_loop()
-        while True:
+        while self._port.is_open:
             try:
                 data = self._port.read(self._port.in_waiting or 1)
             except (serial.SerialException, OSError, TypeError):
                 return b""  # the device went away (a closed pty reports EIO)
             if data:
                 return data
-            ready = loop.create_future()
+            self._ready = ready = loop.create_future()
             fd = self._port.fileno()
             loop.add_reader(fd, lambda: ready.done() or ready.set_result(None))
             try:
                 await ready
             finally:
                 loop.remove_reader(fd)
+        return b""
 
     async def write(self, data: bytes) -> None:
         import serial
@@ -333,6 +338,9 @@ class _SerialLink(Link):
             raise OSError(str(exc)) from None
 
     async def close(self) -> None:
+        if self._ready is not None and not self._ready.done():
+            asyncio.get_running_loop().remove_reader(self._port.fileno())
+            self._ready.set_result(None)  # wakes a pending read, which then sees the port closed
         self._port.close()
 
 
@@ -420,10 +428,7 @@ class _LinkedSource(TrackerSource):
 
     async def close(self) -> None:
         task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        await cancel_task(task)
         await self._drop_link()
         for q in self._streams:
             _put_latest(q, None)
@@ -505,6 +510,7 @@ class _LinkedSource(TrackerSource):
             await self._drop_link()
             if self._replies is not None:
                 _put_latest(self._replies, TrackerError(f"tracker at {self.transport.describe()}: link lost", reason="link"))
+            log.warning("tracker at %s: link lost%s", self.transport.describe(), ", reconnecting" if self.reconnect else "")
             self._emit(TrackerEvent("link_lost", timestamp_ns=time.monotonic_ns(), detail=self.transport.describe()))
             if not self.reconnect:
                 for q in self._streams:
@@ -522,6 +528,7 @@ class _LinkedSource(TrackerSource):
                 break
             backoff = self.backoff_min_s
             self._stats["reconnects"] += 1
+            log.info("tracker at %s: link restored", self.transport.describe())
             self._emit(TrackerEvent("link_restored", timestamp_ns=time.monotonic_ns(), detail=self.transport.describe()))
 
     def _drain_decoder(self) -> bool:
@@ -547,9 +554,9 @@ class _LinkedSource(TrackerSource):
                 for q in self._streams:
                     if _put_latest(q, msg):
                         self._stats["dropped_points"] += 1
-            elif self._replies is not None:
+            elif where == "reply" and self._replies is not None:
                 self._replies.put_nowait(msg)
-            else:
+            else:  # no request waiting, or the late answer to one that timed out
                 self._stats["unsolicited"] += 1
 
     @contextlib.asynccontextmanager
@@ -568,14 +575,29 @@ class _LinkedSource(TrackerSource):
             finally:
                 self._replies = None
 
+    async def _on_timeout(self) -> None:
+        """The answer may still come and must never be taken for the next request's: by
+        default the link is reset (the reader sees it close and reconnects)."""
+        if self._link is not None:
+            await self._link.close()
+
     async def _reply(self, replies: asyncio.Queue, deadline: float, what: str):
         try:
             msg = await asyncio.wait_for(replies.get(), max(0.0, deadline - time.monotonic()))
         except asyncio.TimeoutError:
+            await self._on_timeout()
             raise TrackerError(f"tracker at {self.transport.describe()}: no reply to {what}", reason="timeout") from None
         if isinstance(msg, TrackerError):
             raise msg
         return msg
+
+
+async def cancel_task(task: asyncio.Task | None) -> None:
+    """Cancels a task and waits until it has finished."""
+    if task is not None:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
 
 
 def _put_latest(q: asyncio.Queue, item) -> bool:
@@ -604,10 +626,19 @@ class AsciiTrackerSource(_LinkedSource):
         super().__init__(transport, **kw)
         self._decoder = LineDecoder()
         self._last_seq: int | None = None
+        self._late_replies = 0
 
     def _reset_decoder(self) -> None:
         self._decoder = LineDecoder()
         self._last_seq = None  # the bridge numbers lines per connection
+        self._late_replies = 0
+
+    async def _on_timeout(self) -> None:
+        # The bridge answers every command exactly once and in order: skip the late answer.
+        # If an earlier one is still missing the bridge is not answering: reset the link.
+        if self._late_replies:
+            await super()._on_timeout()
+        self._late_replies += 1
 
     def _decoder_feed(self, data: bytes) -> None:
         self._decoder.feed(data)
@@ -623,7 +654,12 @@ class AsciiTrackerSource(_LinkedSource):
             self._last_seq = msg.seq
         if isinstance(msg, TrackerEvent):
             return "event"
-        return "point" if isinstance(msg, TrackerPoint) and msg.streamed else "reply"
+        if isinstance(msg, TrackerPoint) and msg.streamed:
+            return "point"
+        if self._late_replies:
+            self._late_replies -= 1
+            return "late"
+        return "reply"
 
     async def _command(self, fields: Sequence[object], timeout_s: float):
         deadline = time.monotonic() + timeout_s
@@ -672,7 +708,7 @@ class PointStream:
         self._queue: asyncio.Queue = asyncio.Queue(queue_size)
 
     async def __aenter__(self) -> "PointStream":
-        if any(self.source._streams):
+        if self.source._streams:
             raise RuntimeError("a stream is already running on this tracker source")
         self.source._streams.append(self._queue)
         try:
@@ -706,15 +742,20 @@ class PointStream:
 def open_tracker(kind: str, **settings) -> TrackerSource:
     """Factory: "ascii" (host, port | device, baudrate) or "emscon" (host, port=700).
     Extra settings go to the source (reconnect, backoff_min_s, backoff_max_s)."""
+    def need(key):
+        if key not in settings:
+            raise ValueError(f"tracker kind {kind!r} needs the setting {key!r}")
+        return settings.pop(key)
+
     if kind == "ascii":
         if "device" in settings:
             transport: Transport = SerialTransport(settings.pop("device"), settings.pop("baudrate", 115200))
         else:
-            transport = TcpTransport(settings.pop("host"), settings.pop("port"), settings.pop("connect_timeout_s", 2.0))
+            transport = TcpTransport(need("host"), need("port"), settings.pop("connect_timeout_s", 2.0))
         return AsciiTrackerSource(transport, **settings)
     if kind == "emscon":
         from photopose.drivers.emscon import EmsconTrackerSource
 
-        transport = TcpTransport(settings.pop("host"), settings.pop("port", 700), settings.pop("connect_timeout_s", 2.0))
+        transport = TcpTransport(need("host"), settings.pop("port", 700), settings.pop("connect_timeout_s", 2.0))
         return EmsconTrackerSource(transport, **settings)
     raise ValueError(f"tracker kind {kind!r} is not one of ascii, emscon")
