@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import os
 import signal
 import sys
 import urllib.request
@@ -22,6 +21,7 @@ from photopose.daemon import app, config
 from photopose.daemon.registers import ErrorCode, Status
 from photopose.drivers.camera import CameraError, open_source
 from photopose.io import read_pose_json
+from photopose.pipeline import correction
 from photopose_mocks.cell import cell_toml, sim_cell, write_calibration
 from photopose_mocks.plc import MockPlc
 from photopose_mocks.scenes import look_at
@@ -65,9 +65,10 @@ class UnpluggableSource:
         self.source.set_pose(pose)
 
 
-def angle_deg(a: Pose, b: Pose) -> float:
-    d = a.inverse() @ b
-    return math.degrees(math.acos(np.clip((np.trace(d.R) - 1) / 2, -1, 1)))
+def differ(a: Pose, b: Pose) -> tuple[float, float]:
+    """Distance (mm) and angle (deg) between two poses."""
+    d = correction(a, b, 0, 0)
+    return d.distance_mm, d.angle_deg
 
 
 def get(url: str):
@@ -98,10 +99,10 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
                     r = a.result
                     assert r.valid and not r.fault and r.error_code == 0, daemon.last
                     measured = Pose.from_opk(*r.pose)
-                    floor = c.W_from_P(i) @ M_from_P.inverse()
-                    assert np.linalg.norm(measured.t - floor.t) < FLOOR_TOL_MM and angle_deg(measured, floor) < FLOOR_TOL_DEG
-                    truth = c.actual[i]
-                    assert np.linalg.norm(measured.t - truth.t) < TRUTH_TOL_MM and angle_deg(measured, truth) < TRUTH_TOL_DEG
+                    mm, deg = differ(measured, c.W_from_P(i) @ M_from_P.inverse())
+                    assert mm < FLOOR_TOL_MM and deg < FLOOR_TOL_DEG
+                    mm, deg = differ(measured, c.actual[i])
+                    assert mm < TRUTH_TOL_MM and deg < TRUTH_TOL_DEG
                     # the correction brings the measured pose to the commanded one
                     np.testing.assert_allclose(np.array(r.correction[:3]), c.commanded[i].t - measured.t, atol=2e-3)
                     assert r.points >= 6 and 0 < r.rms_px < 0.5 and all(0 < s < 0.1 for s in r.sigma)

@@ -57,10 +57,9 @@ def sim_cell(seed: int = 0, n_waypoints: int = 10, *, n_stations: int = 1, robot
 def write_calibration(cell: SimCell, directory: str, seed: int = 0) -> dict:
     """camera.json, field.csv (the field in W) and handeye.json, calibrated by `photopose
     handeye` from rendered frames at the cell's stations and the tracker's CP1–CP3. Returns
-    the paths and the hand-eye command's JSON output."""
+    the paths."""
     import contextlib
     import io
-    import json
 
     from photopose import cli
     from photopose.imageio import write_image
@@ -84,7 +83,6 @@ def write_calibration(cell: SimCell, directory: str, seed: int = 0) -> dict:
         status = cli.main(argv)
     if status != 0:
         raise RuntimeError(f"photopose handeye failed ({status}): {out.getvalue()}")
-    paths["handeye_report"] = json.loads(out.getvalue())
     return paths
 
 

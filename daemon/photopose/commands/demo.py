@@ -15,6 +15,9 @@ import time
 
 import numpy as np
 
+from photopose import Pose
+from photopose.pipeline import correction
+
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole cell on mocks: robot, camera, PLC and the daemon")
@@ -37,10 +40,10 @@ def _fmt6(v) -> str:
 
 async def _run_cell(args, cell, paths) -> dict:
     from photopose.daemon import app, config
-    from photopose.drivers.camera import open_source
     from photopose.daemon.service import HEARTBEAT_S
-    from photopose_mocks.plc import MockPlc
+    from photopose.drivers.camera import open_source
     from photopose_mocks.cell import cell_toml
+    from photopose_mocks.plc import MockPlc
     from photopose_mocks.scenes import look_at
 
     rows = []
@@ -84,11 +87,8 @@ async def _run_cell(args, cell, paths) -> dict:
                     truth = cell.actual[i]
                     row["truth"] = truth.opk().tolist()
                     if r.valid:
-                        from photopose import Pose
-
-                        d = Pose.from_opk(*pose).inverse() @ truth
-                        row["err_mm"] = float(np.linalg.norm(truth.t - Pose.from_opk(*pose).t))
-                        row["err_deg"] = float(np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1))))
+                        err_pose = correction(Pose.from_opk(*pose), truth, 0, 0)
+                        row["err_mm"], row["err_deg"] = err_pose.distance_mm, err_pose.angle_deg
                         err = f"  {row['err_mm']:8.4f} {row['err_deg']:8.5f}"
                 rows.append(row)
                 label = f"[{i + 1}/{n + 1}]"
@@ -103,6 +103,7 @@ async def _run_cell(args, cell, paths) -> dict:
 def run(args) -> int:
     from photopose import cli
     from photopose.errors import InputError
+    from photopose.io import read_pose_json
     from photopose_mocks.cell import sim_cell, write_calibration
 
     if args.waypoints < 1:
@@ -115,13 +116,9 @@ def run(args) -> int:
     logs.setup("info", file=os.path.abspath(os.path.join(args.out, "daemon.log")))  # the terminal is the table's
     cell = sim_cell(args.seed, args.waypoints, n_stations=4)
     paths = write_calibration(cell, os.path.join(args.out, "calibration"), seed=args.seed)
-    he = paths["handeye_report"]
-    true = cell.stations.M_from_P
-    cal = __import__("photopose").io.read_pose_json(paths["handeye"])
-    d = cal.inverse() @ true
+    he_err = correction(read_pose_json(paths["handeye"]), cell.stations.M_from_P, 0, 0)
     _say(args, f"hand-eye calibrated from {len(cell.stations.W_from_P)} station(s) with tracker noise: "
-               f"M_from_P off the truth by {np.linalg.norm(cal.t - true.t):.4f} mm, "
-               f"{np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1))):.5f} deg")
+               f"M_from_P off the truth by {he_err.distance_mm:.4f} mm, {he_err.angle_deg:.5f} deg")
     result = asyncio.run(_run_cell(args, cell, paths))
     rows = result["rows"]
     # The accuracy table: photopose evaluate on the measured and true poses.

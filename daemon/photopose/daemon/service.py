@@ -22,7 +22,7 @@ import numpy as np
 
 from photopose import Pose
 from photopose.daemon.measure import Outcome
-from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, Command, ErrorCode, Header, RegisterMap, Status, Values
+from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, Command, ErrorCode, Header, RegisterMap, Status
 from photopose.drivers.camera import CameraError
 from photopose.drivers.modbus import ModbusError
 
@@ -344,9 +344,10 @@ class Daemon:
         if time.monotonic() - t > self.s.prior_max_age_s:
             return None
         if commanded is not None and np.isfinite(commanded).all():
-            d = Pose.from_opk(*commanded).inverse() @ W_from_M
-            angle = np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1)))
-            if np.linalg.norm(d.t) > self.s.prior_max_mm or angle > self.s.prior_max_deg:
+            from photopose.pipeline import correction
+
+            d = correction(W_from_M, Pose.from_opk(*commanded), self.s.prior_max_mm, self.s.prior_max_deg)
+            if not d.in_tolerance:
                 return None
         return W_from_P
 
