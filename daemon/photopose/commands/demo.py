@@ -134,7 +134,7 @@ def run(args) -> int:
     report = os.path.join(args.out, "report.html")
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        ev_status = cli.main(["evaluate", measured, reference, "--out", report, "--tol-mm", "0.05", "--tol-deg", "0.005"])
+        ev_status = cli.main(["evaluate", measured, reference, "--out", report])
     plc, snap = result["plc"], result["daemon"]
     valid = [r for r in rows if "truth" in r and r["valid"]]
     refused = [r for r in rows if not r["valid"]]
