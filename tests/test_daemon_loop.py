@@ -272,3 +272,33 @@ def test_measurer_refuses_a_frame_of_another_camera():
     cal = Calibration(photopose.Camera.from_dict(sample_camera()), TargetField(np.arange(3), np.zeros((3, 3))), Pose(), 14)
     out = Measurer(cal, Gate()).measure(np.zeros((480, 640), np.uint8), None, None)
     assert not out.ok and out.error == ErrorCode.CONFIGURATION and "frame is 640x480 px" in out.reason
+
+
+def test_grab_timeout_and_incomplete_frame(arun):
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+    statuses = iter(["timeout", "incomplete"])
+    grab = source.grab
+
+    def bad_grab(timeout_s=1.0):
+        frame = grab(timeout_s)
+        frame.status = next(statuses, "ok")
+        if frame.status != "ok":
+            frame.image = None
+        return frame
+
+    source.grab = bad_grab
+
+    async def body(d):
+        request(plc, 1)
+        await until(lambda: header(plc).ack_id == 1)
+        assert header(plc).error == ErrorCode.TIMEOUT and Status.READY in header(plc).status
+        request(plc, 2)
+        await until(lambda: header(plc).ack_id == 2)
+        assert header(plc).error == ErrorCode.CAMERA, "an incomplete frame is never measured"
+        request(plc, 3)
+        await until(lambda: header(plc).ack_id == 3)
+        assert header(plc).status == Status.READY | Status.RESULT_VALID
+
+    d = arun(run_with(plc, source, m, body))
+    assert source.opens == 1, "a bad frame is not a lost camera: no reconnect"
+    assert d.stats["ok"] == 1
