@@ -72,6 +72,13 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "prior_max_deg": (_NUM, 5.0, _positive),
         "reconnect_max_s": (_NUM, 5.0, _positive),
     },
+    "tracker": {  # optional: present means a laser tracker checks each answer
+        "kind": (str, None, _choice("ascii", "emscon")),
+        "point": (str, "CP1", lambda v: None if v else "must not be empty"),  # the reflector at M's origin
+        "required": (bool, False, None),  # without the tracker the daemon is not ready (error 8)
+        "timeout_ms": (int, 2000, _range(1, 60000)),
+        # any other key is a setting of photopose.drivers.tracker.open_tracker (host, port, device, …)
+    },
     "status": {
         "enabled": (bool, True, None),
         "host": (str, "127.0.0.1", None),
@@ -126,15 +133,17 @@ def _type_name(types) -> str:
     return {str: "a string", int: "an integer", bool: "true or false"}.get(types[0], "a number") if len(types) == 1 else "a number"
 
 
-def parse(text: str, path: str = "<config>") -> Config:
-    """Parses and validates the config; raises ConfigError listing every problem."""
-    config, errors = _parse(text, path)
+def parse(text: str, path: str = "<config>", *, check_camera: bool = True) -> Config:
+    """Parses and validates the config; raises ConfigError listing every problem.
+    `check_camera=False` leaves the driver's settings unchecked, for a caller that brings
+    its own frame source (the demo's mock camera, which needs a scene object)."""
+    config, errors = _parse(text, path, check_camera)
     if errors:
         raise ConfigError(path, errors, config.sections)
     return config
 
 
-def _parse(text: str, path: str) -> tuple[Config, list[tuple[str, Any, str]]]:
+def _parse(text: str, path: str, check_camera: bool = True) -> tuple[Config, list[tuple[str, Any, str]]]:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
@@ -151,7 +160,7 @@ def _parse(text: str, path: str) -> tuple[Config, list[tuple[str, Any, str]]]:
         given = raw.get(sname, {}) if isinstance(raw.get(sname, {}), dict) else {}
         out = {}
         for key in given:
-            if sname == "camera" and key not in keys:
+            if sname in ("camera", "tracker") and key not in keys:
                 out.setdefault("settings", {})[key] = given[key]
             elif key not in keys:
                 errors.append((f"{sname}.{key}", given[key], "unknown key (known: " + ", ".join(keys) + ")"))
@@ -173,11 +182,11 @@ def _parse(text: str, path: str) -> tuple[Config, list[tuple[str, Any, str]]]:
                 value = os.path.normpath(os.path.join(base, os.path.expanduser(value)))
             out[key] = value
         sections[sname] = out
-    errors += _cross_checks(sections, raw)
+    errors += _cross_checks(sections, raw, check_camera)
     return Config(path, sections), errors
 
 
-def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
+def _cross_checks(s: dict, raw: dict, check_camera: bool) -> list[tuple[str, Any, str]]:
     errors = []
     cam, cal, plc = s["camera"], s["calibration"], s["plc"]
     if cam["driver"] == "files":
@@ -186,7 +195,7 @@ def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
         elif not glob.glob(cam["path"]):
             errors.append(("camera.path", raw["camera"]["path"], "matches no file"))
     cam.setdefault("settings", {})
-    if cam["driver"] in ("aravis", "files", "mock"):
+    if check_camera and cam["driver"] in ("aravis", "files", "mock"):
         from photopose.drivers.camera import open_source
 
         settings = dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" and cam["path"] else {}))
@@ -199,6 +208,25 @@ def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
         p = cal[key]
         if p and not os.path.isfile(p):
             errors.append((f"calibration.{key}", raw["calibration"][key], f"file not found: {p}"))
+    trk = s["tracker"]
+    trk.setdefault("settings", {})
+    trk["enabled"] = "tracker" in raw
+    if trk["enabled"]:
+        if not trk["kind"]:
+            errors.append(("tracker.kind", _MISSING, "required in a [tracker] section"))
+        elif trk["kind"] in ("ascii", "emscon"):
+            from photopose.drivers.tracker import open_tracker
+
+            try:
+                open_tracker(trk["kind"], **trk["settings"])  # checks the settings, connects nothing
+            except (KeyError, TypeError, ValueError) as e:
+                errors.append(("tracker.kind", trk["kind"], f"bad tracker settings {trk['settings']}: {e!r}"))
+    log_file = s["logging"]["file"]
+    if log_file and not os.path.isdir(os.path.dirname(log_file)):
+        errors.append(("logging.file", raw["logging"]["file"], f"directory {os.path.dirname(log_file)} does not exist"))
+    diag = s["diagnostics"]["dir"]
+    if diag and not (os.path.isdir(diag) or os.path.isdir(os.path.dirname(diag))):
+        errors.append(("diagnostics.dir", raw["diagnostics"]["dir"], "neither it nor its parent directory exists"))
     cb, rb = plc["command_base"], plc["result_base"]
     if isinstance(cb, int) and isinstance(rb, int):
         from photopose.daemon.registers import COMMAND_LEN, RESULT_LEN
@@ -212,7 +240,8 @@ def _cross_checks(s: dict, raw: dict) -> list[tuple[str, Any, str]]:
     return errors
 
 
-def load(path: str | os.PathLike) -> Config:
+def load(path: str | os.PathLike, *, check_camera: bool = True) -> Config:
+    """Reads, validates and loads the calibration files: every problem in one ConfigError."""
     path = os.fspath(path)
     try:
         with open(path, "rb") as f:
@@ -225,7 +254,7 @@ def load(path: str | os.PathLike) -> Config:
         text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise InputError(path, "not UTF-8 text") from None
-    config, errors = _parse(text, path)
+    config, errors = _parse(text, path, check_camera)
     if not any(key.startswith("calibration.") for key, _, _ in errors):
         config.sections["calibration"]["loaded"], more = load_calibration(config.calibration)
         errors += more
