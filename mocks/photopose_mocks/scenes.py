@@ -19,7 +19,6 @@ import numpy as np
 
 from photopose import Pose
 from photopose.io import PointSet, TargetField, write_field as _io_write_field, write_points as _io_write_points
-from photopose_mocks.tracker import tracker_sigma_mm  # one noise model for the mock tracker and the scenes
 
 PLAIN_ID_BASE = 100000
 """Plain targets get ids ≥ this (above every code value for N ≤ 16, as in the shared samples)."""
@@ -262,11 +261,15 @@ def random_view(rng: np.random.Generator, scene: Scene, *, distance_mm=(900.0, 1
 
 
 # --- laser tracker --------------------------------------------------------------------------
-def tracker_sigma_at(points, tracker_position) -> np.ndarray:
-    """1-σ per coordinate (mm) of the simulated tracker for points (N×3) seen from
-    `tracker_position`: 15 µm + 6 µm/m × distance, the mock tracker's model."""
-    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return tracker_sigma_mm(np.linalg.norm(p - np.asarray(tracker_position, dtype=np.float64), axis=1))
+TRACKER_SIGMA_CONST_MM = 0.015
+TRACKER_SIGMA_PER_M_MM = 0.006
+
+
+def tracker_sigma_mm(points, tracker_position) -> np.ndarray:
+    """1-σ per coordinate (mm) of the simulated tracker: 15 µm + 6 µm/m × distance. The one
+    noise model of the mocks: the mock tracker (photopose_mocks.tracker) uses it too."""
+    d_m = np.linalg.norm(np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(tracker_position, dtype=np.float64), axis=1) / 1000.0
+    return TRACKER_SIGMA_CONST_MM + TRACKER_SIGMA_PER_M_MM * d_m
 
 
 def measure_with_tracker(points, tracker_position, rng: np.random.Generator) -> np.ndarray:
@@ -275,13 +278,13 @@ def measure_with_tracker(points, tracker_position, rng: np.random.Generator) -> 
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rng must be a numpy.random.Generator (seed it for reproducible data)")
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    return p + rng.standard_normal(p.shape) * tracker_sigma_at(p, tracker_position)[:, None]
+    return p + rng.standard_normal(p.shape) * tracker_sigma_mm(p, tracker_position)[:, None]
 
 
 def tracker_points(names, points, tracker_position, rng: np.random.Generator) -> PointSet:
     """A measured PointSet (`name,x,y,z,sx,sy,sz`) as the tracker would report it."""
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    sigma = np.repeat(tracker_sigma_at(p, tracker_position)[:, None], 3, axis=1)
+    sigma = np.repeat(tracker_sigma_mm(p, tracker_position)[:, None], 3, axis=1)
     return PointSet([str(n) for n in names], measure_with_tracker(p, tracker_position, rng), sigma)
 
 
