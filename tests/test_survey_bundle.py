@@ -7,19 +7,9 @@ import numpy as np
 import pytest
 
 import photopose
+from survey_synth import look_at
 
 INTR = np.array([3500.0, 3490.0, 1230.0, 1019.0, -0.09, 0.12, 2e-4, -3e-4, -0.05])
-
-
-def look_at(eye, target, roll_deg=0.0):
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0, 1, 0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
-    R = np.column_stack([c * x + s * y, -s * x + c * y, z])
-    return photopose.Pose(R, np.asarray(eye, float))
 
 
 def test_projection_matches_cv2_project_points():
