@@ -33,6 +33,7 @@ DetectionOptions OptionsFrom(int bits, const py::kwargs& kw) {
     else if (key == "min_decode_radius_px") o.min_decode_radius_px = v.cast<double>();
     else if (key == "min_ring_contrast") o.min_ring_contrast = v.cast<double>();
     else if (key == "centre_method") o.centre_method = v.cast<std::string>();
+    else if (key == "correct_perspective") o.correct_perspective = v.cast<bool>();
     else throw py::type_error("detect() got an unexpected option '" + key + "'");
   }
   o.Check();

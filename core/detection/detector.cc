@@ -79,9 +79,12 @@ inline float Sample(const ImageView<T>& im, double x, double y) {
 // increasing φ is counter-clockwise as seen on the target's face (SPEC.md §3).
 struct Affine {
   double cx, cy, m00, m01, m10, m11;
+  double i00, i01, i10, i11;  // inverse of A
   Affine(const Target& t) : cx(t.x), cy(t.y) {
     const double c = std::cos(t.angle_rad), s = std::sin(t.angle_rad);
     m00 = c * t.a; m01 = -s * t.b; m10 = s * t.a; m11 = c * t.b;
+    const double det = m00 * m11 - m01 * m10;
+    i00 = m11 / det; i01 = -m01 / det; i10 = -m10 / det; i11 = m00 / det;
   }
   void Map(double rho, double cphi, double sphi, double* x, double* y) const {
     const double u = rho * cphi, v = -rho * sphi;
@@ -89,11 +92,12 @@ struct Affine {
     *y = cy + m10 * u + m11 * v;
   }
   // Normalised radius of an image point (1 on the ellipse).
-  double Rho(double x, double y) const {
-    const double dx = x - cx, dy = y - cy, det = m00 * m11 - m01 * m10;
-    const double u = (m11 * dx - m01 * dy) / det, v = (-m10 * dx + m00 * dy) / det;
-    return std::sqrt(u * u + v * v);
+  double Rho2(double x, double y) const {
+    const double dx = x - cx, dy = y - cy;
+    const double u = i00 * dx + i01 * dy, v = i10 * dx + i11 * dy;
+    return u * u + v * v;
   }
+  double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
 };
 
 float Percentile(float* begin, float* end, double q) {
@@ -105,7 +109,14 @@ float Percentile(float* begin, float* end, double q) {
 
 }  // namespace
 
-Detector::Detector(const DetectionOptions& options) : options_(options) { options_.Check(); }
+Detector::Detector(const DetectionOptions& options) : options_(options) {
+  options_.Check();
+  const int NA = 8 * options_.bits;  // 8 samples per sector, at the sample centres
+  for (int j = 0; j < NA; ++j) {
+    cos_.push_back(std::cos(2 * kPi * (j + 0.5) / NA));
+    sin_.push_back(std::sin(2 * kPi * (j + 0.5) / NA));
+  }
+}
 
 const DetectionResult& Detector::Detect(const ImageView<std::uint8_t>& image) { return Process(image); }
 const DetectionResult& Detector::Detect(const ImageView<std::uint16_t>& image) { return Process(image); }
@@ -116,6 +127,11 @@ DetectionResult DetectTargets(const ImageView<std::uint8_t>& image, const Detect
 DetectionResult DetectTargets(const ImageView<std::uint16_t>& image, const DetectionOptions& options) {
   return Detector(options).Detect(image);
 }
+
+template <>
+std::vector<std::uint8_t>& Detector::ThresholdRow<std::uint8_t>() { return thr_row8_; }
+template <>
+std::vector<std::uint16_t>& Detector::ThresholdRow<std::uint16_t>() { return thr_row_; }
 
 int Detector::Find(int i) {
   while (parent_[i] != i) {
@@ -188,6 +204,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   for (Candidate& c : cands_) {
     if (c.suppressed) continue;
     Centroid(image, &c);
+    if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
     result_.targets.push_back(c.t);
     if (c.t.id >= 0) ++s.coded;
   }
@@ -237,7 +254,7 @@ void Detector::Background(const ImageView<T>& im) {
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold
-// row is re-interpolated every 4 rows (the grid varies over tens of rows); the compare
+// row is re-interpolated every 8 rows (the grid varies over tens of rows); the compare
 // loop has no branch and vectorises, and background words of 8 mask bytes are skipped.
 template <typename T>
 void Detector::Segment(const ImageView<T>& im) {
@@ -245,30 +262,37 @@ void Detector::Segment(const ImageView<T>& im) {
   const double offset = std::max(options_.threshold_sigma * result_.summary.noise_sigma, options_.min_contrast);
   const double maxval = std::numeric_limits<T>::max();
   thr_row_f_.resize(grid_w_);
-  thr_row_.resize(W);
+  thr_x_.resize(W);
+  thr_fx_.resize(W);
+  for (int x = 0; x < W; ++x) {
+    const double u = std::clamp((x + 0.5) / cell - 0.5, 0.0, grid_w_ - 1.0);
+    thr_x_[x] = std::min(static_cast<int>(u), std::max(0, grid_w_ - 2));
+    thr_fx_[x] = static_cast<float>(u - thr_x_[x]);
+  }
+  const int last = grid_w_ - 1;
   mask_row_.resize(W + 8);
   runs_.clear();
   parent_.clear();
   int prev_begin = 0, prev_end = 0;
+  std::vector<T>& thr_row = ThresholdRow<T>();
+  thr_row.resize(W);
   for (int y = 0; y < H; ++y) {
-    if (y % 4 == 0) {
-      const double v = std::clamp((y + 2.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
+    if (y % 8 == 0) {
+      const double v = std::clamp((y + 4.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
       const int j = std::min(static_cast<int>(v), std::max(0, grid_h_ - 2));
       const int j1 = std::min(j + 1, grid_h_ - 1);
       const float fv = static_cast<float>(v - j);
       for (int i = 0; i < grid_w_; ++i)
-        thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv;
+        thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv + static_cast<float>(offset);
       for (int x = 0; x < W; ++x) {
-        const double u = std::clamp((x + 0.5) / cell - 0.5, 0.0, grid_w_ - 1.0);
-        const int i = std::min(static_cast<int>(u), std::max(0, grid_w_ - 2));
-        const int i1 = std::min(i + 1, grid_w_ - 1);
-        const double t = thr_row_f_[i] + (u - i) * (thr_row_f_[i1] - thr_row_f_[i]) + offset;
-        thr_row_[x] = static_cast<std::uint16_t>(std::min(maxval, std::floor(t)));
+        const int i = thr_x_[x];
+        const float t = thr_row_f_[i] + thr_fx_[x] * (thr_row_f_[std::min(i + 1, last)] - thr_row_f_[i]);
+        thr_row[x] = static_cast<T>(std::min(static_cast<float>(maxval), t));
       }
     }
     const T* row = im.data + y * im.stride;
     std::uint8_t* mask = mask_row_.data();
-    const std::uint16_t* thr = thr_row_.data();
+    const T* thr = thr_row.data();
     for (int x = 0; x < W; ++x) mask[x] = row[x] > thr[x];
     std::fill(mask + W, mask + W + 8, 0);
 
@@ -461,6 +485,9 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   t.quality = std::clamp(1.0 - edge_rms_px / limit, 0.0, 1.0);
   out->half_level = half;
   out->suppressed = false;
+  out->phase = 0;
+  out->word = 0;
+  out->ring_contrast = 0;
   return true;
 }
 
@@ -481,7 +508,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   bool inside = true;
   int n_in = 0;
   for (int j = 0; j < NA; ++j) {
-    const double phi = 2 * kPi * (j + 0.5) / NA, cp = std::cos(phi), sp = std::sin(phi);
+    const double cp = cos_[j], sp = sin_[j];
     for (int p = 0; p < kProfiles; ++p) {
       double x, y;
       aff.Map(kRho[p], cp, sp, &x, &y);
@@ -557,6 +584,9 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     return;
   }
   t.id = code;
+  cand->phase = best_o;
+  cand->word = word;
+  cand->ring_contrast = contrast;
 }
 
 // Gray-weighted centroid: weights I − b over the pixels inside 1.5× the half-maximum ellipse
@@ -577,17 +607,18 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int x1 = std::min(im.width - 1, static_cast<int>(std::ceil(w.x + ext)));
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
+    const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
     double bsum = 0, bn = 0;
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) {
-        const double rho = aff.Rho(x, y);
-        if (rho > rho_w && rho <= rho_b) bsum += im(x, y), bn += 1;
+        const double rho2 = aff.Rho2(x, y);
+        if (rho2 > w2 && rho2 <= b2) bsum += im(x, y), bn += 1;
       }
     const double bg = bn > 0 ? bsum / bn : t.background;
     double sw = 0, swx = 0, swy = 0;
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) {
-        if (aff.Rho(x, y) > rho_w) continue;
+        if (aff.Rho2(x, y) > w2) continue;
         const double v = im(x, y) - bg;
         if (v <= 0) continue;
         sw += v, swx += v * x, swy += v * y;
@@ -604,6 +635,61 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     t.x = ellipse_x;
     t.y = ellipse_y;
   }
+}
+
+// Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the
+// image of the circle's centre by ≈ ρ²·d (to first order). The dot (ρ = 1) gives c₁ = c₀ + d;
+// the inner edge of the code ring (ρ = 2) is centred at c₁ + 3d. Along a ray from c₁ in the
+// normalised frame, that edge is crossed at t ≈ 2s + 3·(d_u · e) (s absorbs a scale error of the
+// dot's ellipse); rays through the cores of the bright sectors give s and d_u by least squares,
+// and the centre reported is c₀ = c₁ − A·d_u.
+template <typename T>
+void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
+  Target& t = cand->t;
+  const Affine aff(t);
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  constexpr double kStep = 0.05;
+  Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  int n = 0;
+  for (int k = 0; k < N; ++k) {
+    if (!((cand->word >> k) & 1)) continue;
+    for (int i = 2; i < NS - 2; ++i) {
+      const int j = (cand->phase + NS * k + i) % NA;
+      const double cp = cos_[j], sp = sin_[j];
+      double x, y;
+      aff.Map(1.5, cp, sp, &x, &y);
+      const double lo = Sample(im, x, y);
+      aff.Map(2.5, cp, sp, &x, &y);
+      const double hi = Sample(im, x, y);
+      if (hi - lo < 0.5 * cand->ring_contrast) continue;
+      const double level = 0.5 * (lo + hi);
+      double prev = lo, cross = -1;
+      for (int step = 1; step <= 20; ++step) {
+        const double rho = 1.5 + kStep * step;
+        aff.Map(rho, cp, sp, &x, &y);
+        const double v = Sample(im, x, y);
+        if (v >= level) {
+          cross = rho - kStep * (v - level) / std::max(v - prev, 1e-9);
+          break;
+        }
+        prev = v;
+      }
+      if (cross < 0) continue;
+      const Eigen::Vector3d row(2.0, 3.0 * cp, -3.0 * sp);
+      normal += row * row.transpose();
+      rhs += row * cross;
+      ++n;
+    }
+  }
+  if (n < 8) return;
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(normal);
+  if (!(eig.eigenvalues()[0] > 0.05 * n)) return;  // bright sectors all on one side
+  const Eigen::Vector3d sol = normal.ldlt().solve(rhs);
+  const double dx = aff.m00 * sol[1] + aff.m01 * sol[2], dy = aff.m10 * sol[1] + aff.m11 * sol[2];
+  if (!(std::hypot(dx, dy) < 0.25)) return;  // beyond any plausible bias: leave c₁
+  t.x -= dx;
+  t.y -= dy;
 }
 
 }  // namespace photopose

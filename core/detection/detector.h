@@ -33,7 +33,7 @@ struct DetectionOptions {
   double edge_rms_floor_px = 0.12; // ... but never stricter than this many px
   double min_decode_radius_px = 2.5;  // smaller dots are not decoded (reported plain)
   double min_ring_contrast = 0.35;    // ring brightness / dot brightness to count as a ring
-  bool correct_perspective = false;   // not needed at 0.015 px (docs/detection.md)
+  bool correct_perspective = false;   // of coded targets, from the code ring's inner edge (docs/detection.md: too noisy yet)
   std::string centre_method = "centroid";  // "centroid" (gray-weighted) or "ellipse" (edge fit)
 
   void Check() const;
@@ -102,6 +102,9 @@ class Detector {
     Target t;
     double half_level;
     bool suppressed;
+    int phase;              // of the read ring: sample index where sector 0 starts
+    std::uint32_t word;     // the bits as read, sector 0 first
+    double ring_contrast;   // DN
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
@@ -110,6 +113,7 @@ class Detector {
   template <typename T> bool Measure(const ImageView<T>& image, const Component& c, Candidate* out);
   template <typename T> void Decode(const ImageView<T>& image, Candidate* cand);
   template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
   double BackgroundAt(double x, double y) const;
   int Find(int i);
 
@@ -119,8 +123,11 @@ class Detector {
   int grid_w_ = 0, grid_h_ = 0;
   std::vector<float> grid_bg_, grid_tmp_, samples_, noise_;
   // segmentation
-  std::vector<float> thr_row_f_;
+  std::vector<float> thr_row_f_, thr_fx_;
+  std::vector<int> thr_x_;
+  std::vector<std::uint8_t> thr_row8_;
   std::vector<std::uint16_t> thr_row_;
+  template <typename T> std::vector<T>& ThresholdRow();
   std::vector<std::uint8_t> mask_row_;
   std::vector<Run> runs_;
   std::vector<int> parent_, label_, order_;
@@ -130,6 +137,7 @@ class Detector {
   std::vector<std::uint8_t> blob_mask_;
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
+  std::vector<double> cos_, sin_;  // ring sample directions
 };
 
 // One-shot convenience (allocates a Detector).

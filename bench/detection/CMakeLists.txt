@@ -1,0 +1,11 @@
+# C++ timing of the detector side by side with OpenCV (libopencv-dev): `make bench`.
+find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs features2d)
+if(NOT OpenCV_FOUND)
+  message(STATUS "bench_detection: OpenCV not found, not built")
+  return()
+endif()
+add_executable(bench_detection bench_detection.cc)
+target_compile_options(bench_detection PRIVATE ${PHOTOPOSE_WARNINGS})
+target_include_directories(bench_detection PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(bench_detection PRIVATE photopose_detection ${OpenCV_LIBS})
+target_compile_definitions(bench_detection PRIVATE PHOTOPOSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
