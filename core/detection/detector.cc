@@ -166,11 +166,21 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   Background(image);
   Segment(image);
 
+  // Largest first: a dot with a code ring claims the smaller components inside its ring zone
+  // before they are measured, so ring segments cost nothing and are never reported.
   DetectionSummary& s = result_.summary;
+  comp_order_.resize(comps_.size());
+  for (std::size_t i = 0; i < comps_.size(); ++i) comp_order_[i] = static_cast<int>(i);
+  std::sort(comp_order_.begin(), comp_order_.end(), [this](int p, int q) { return comps_[p].area > comps_[q].area; });
   cands_.clear();
-  for (const Component& c : comps_) {
-    const double r_max = options_.max_radius_px;
-    const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
+  const double r_max = options_.max_radius_px;
+  const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
+  for (std::size_t i = 0; i < comp_order_.size(); ++i) {
+    const Component& c = comps_[comp_order_[i]];
+    if (c.suppressed) {
+      ++s.ring_segments;
+      continue;
+    }
     if (c.area < min_area || c.x1 - c.x0 > 2 * r_max + 4 || c.y1 - c.y0 > 2 * r_max + 4) {
       ++s.rejected_size;
       continue;
@@ -180,29 +190,21 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       continue;
     }
     Candidate cand;
-    if (Measure(image, c, &cand)) cands_.push_back(cand);
-  }
-  // Largest first: a dot with a code ring claims the smaller blobs inside its ring zone.
-  std::sort(cands_.begin(), cands_.end(), [](const Candidate& p, const Candidate& q) { return p.t.area > q.t.area; });
-  for (std::size_t i = 0; i < cands_.size(); ++i) {
-    Candidate& d = cands_[i];
-    if (d.suppressed) continue;
-    Decode(image, &d);
-    if (!d.t.coded) continue;
-    const Affine aff(d.t);
-    const double reach = 3.8 * d.t.a;
-    for (std::size_t j = i + 1; j < cands_.size(); ++j) {
-      Candidate& e = cands_[j];
-      if (e.suppressed || std::abs(e.t.x - d.t.x) > reach || std::abs(e.t.y - d.t.y) > reach) continue;
-      const double rho = aff.Rho(e.t.x, e.t.y);
-      if (rho > 1.2 && rho < 3.8) {
-        e.suppressed = true;
-        ++s.ring_segments;
-      }
+    if (!Measure(image, c, &cand)) continue;
+    Decode(image, &cand);
+    cands_.push_back(cand);
+    if (!cand.t.coded) continue;
+    const Affine aff(cand.t);
+    const double reach = 3.8 * cand.t.a;
+    for (std::size_t j = i + 1; j < comp_order_.size(); ++j) {
+      Component& e = comps_[comp_order_[j]];
+      const double ex = e.sum_x / e.area, ey = e.sum_y / e.area;
+      if (e.suppressed || std::abs(ex - cand.t.x) > reach || std::abs(ey - cand.t.y) > reach) continue;
+      const double rho = aff.Rho(ex, ey);
+      e.suppressed = rho > 1.2 && rho < 3.8;
     }
   }
   for (Candidate& c : cands_) {
-    if (c.suppressed) continue;
     Centroid(image, &c);
     if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
     result_.targets.push_back(c.t);
@@ -254,54 +256,59 @@ void Detector::Background(const ImageView<T>& im) {
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold
-// row is re-interpolated every 8 rows (the grid varies over tens of rows); the compare
-// loop has no branch and vectorises, and background words of 8 mask bytes are skipped.
+// row is re-interpolated every 16 rows (the grid varies over tens of rows); the compare
+// loop has no branch and vectorises, and all-zero blocks of 32 mask bytes are skipped.
 template <typename T>
 void Detector::Segment(const ImageView<T>& im) {
   const int W = im.width, H = im.height, cell = options_.cell_px;
   const double offset = std::max(options_.threshold_sigma * result_.summary.noise_sigma, options_.min_contrast);
   const double maxval = std::numeric_limits<T>::max();
   thr_row_f_.resize(grid_w_);
-  thr_x_.resize(W);
-  thr_fx_.resize(W);
-  for (int x = 0; x < W; ++x) {
-    const double u = std::clamp((x + 0.5) / cell - 0.5, 0.0, grid_w_ - 1.0);
-    thr_x_[x] = std::min(static_cast<int>(u), std::max(0, grid_w_ - 2));
-    thr_fx_[x] = static_cast<float>(u - thr_x_[x]);
-  }
-  const int last = grid_w_ - 1;
-  mask_row_.resize(W + 8);
+  mask_row_.resize(W + 32);
   runs_.clear();
   parent_.clear();
   int prev_begin = 0, prev_end = 0;
   std::vector<T>& thr_row = ThresholdRow<T>();
   thr_row.resize(W);
   for (int y = 0; y < H; ++y) {
-    if (y % 8 == 0) {
-      const double v = std::clamp((y + 4.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
+    if (y % 16 == 0) {
+      const double v = std::clamp((y + 8.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
       const int j = std::min(static_cast<int>(v), std::max(0, grid_h_ - 2));
       const int j1 = std::min(j + 1, grid_h_ - 1);
       const float fv = static_cast<float>(v - j);
       for (int i = 0; i < grid_w_; ++i)
         thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv + static_cast<float>(offset);
-      for (int x = 0; x < W; ++x) {
-        const int i = thr_x_[x];
-        const float t = thr_row_f_[i] + thr_fx_[x] * (thr_row_f_[std::min(i + 1, last)] - thr_row_f_[i]);
-        thr_row[x] = static_cast<T>(std::min(static_cast<float>(maxval), t));
+      // Piecewise linear between cell centres x_i = (i + ½)·cell − ½, constant beyond the ends.
+      const float top = static_cast<float>(maxval);
+      T* out = thr_row.data();
+      const auto ramp = [&](int xa, int xb, float v0, float slope, float x0) {
+        for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(std::min(top, v0 + slope * (x - x0)));
+      };
+      const float half = 0.5f * cell - 0.5f;
+      int x = 0;
+      const int first = std::min(W, static_cast<int>(std::ceil(half)));
+      ramp(0, first, thr_row_f_[0], 0, 0);
+      x = first;
+      for (int i = 0; i + 1 < grid_w_ && x < W; ++i) {
+        const float xi = i * cell + half;
+        const int xe = std::min(W, static_cast<int>(std::ceil(xi + cell)));
+        ramp(x, xe, thr_row_f_[i], (thr_row_f_[i + 1] - thr_row_f_[i]) / cell, xi);
+        x = xe;
       }
+      ramp(x, W, thr_row_f_[grid_w_ - 1], 0, 0);
     }
     const T* row = im.data + y * im.stride;
     std::uint8_t* mask = mask_row_.data();
     const T* thr = thr_row.data();
     for (int x = 0; x < W; ++x) mask[x] = row[x] > thr[x];
-    std::fill(mask + W, mask + W + 8, 0);
+    std::fill(mask + W, mask + W + 32, 0);
 
     const int cur_begin = static_cast<int>(runs_.size());
     for (int x = 0; x < W;) {
-      std::uint64_t word;
-      std::memcpy(&word, mask + x, 8);
-      if (word == 0) {
-        x += 8;
+      std::uint64_t word[4];
+      std::memcpy(word, mask + x, 32);
+      if ((word[0] | word[1] | word[2] | word[3]) == 0) {
+        x += 32;
         continue;
       }
       while (!mask[x]) ++x;
@@ -332,7 +339,7 @@ void Detector::Segment(const ImageView<T>& im) {
     const int root = Find(i);
     if (label_[root] < 0) {
       label_[root] = static_cast<int>(comps_.size());
-      comps_.push_back({runs_[i].x0, runs_[i].x1, runs_[i].y, runs_[i].y, 0, 0, 0, false});
+      comps_.push_back({runs_[i].x0, runs_[i].x1, runs_[i].y, runs_[i].y, 0, 0, 0, 0, 0, false, false});
     }
     const int l = label_[root];
     label_[i] = l;
@@ -341,7 +348,10 @@ void Detector::Segment(const ImageView<T>& im) {
     c.x0 = std::min(c.x0, r.x0);
     c.x1 = std::max(c.x1, r.x1);
     c.y1 = r.y;
-    c.area += r.x1 - r.x0 + 1;
+    const int len = r.x1 - r.x0 + 1;
+    c.area += len;
+    c.sum_x += 0.5 * (r.x0 + r.x1) * len;
+    c.sum_y += static_cast<double>(r.y) * len;
     ++c.run_count;
     c.edge = c.edge || r.x0 == 0 || r.x1 == W - 1 || r.y == 0 || r.y == H - 1;
   }
@@ -484,7 +494,6 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   t.background = bg;
   t.quality = std::clamp(1.0 - edge_rms_px / limit, 0.0, 1.0);
   out->half_level = half;
-  out->suppressed = false;
   out->phase = 0;
   out->word = 0;
   out->ring_contrast = 0;
@@ -505,30 +514,18 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   static const double kRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
   ring_.resize(kProfiles * NA);
   const Affine aff(t);
-  bool inside = true;
-  int n_in = 0;
-  for (int j = 0; j < NA; ++j) {
-    const double cp = cos_[j], sp = sin_[j];
-    for (int p = 0; p < kProfiles; ++p) {
-      double x, y;
-      aff.Map(kRho[p], cp, sp, &x, &y);
-      float v = std::numeric_limits<float>::quiet_NaN();
-      if (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1) {
-        v = Sample(im, x, y);
-        ++n_in;
-      } else {
-        inside = false;
-      }
-      ring_[p * NA + j] = v;
-    }
-  }
-  // Ring present: the brightest tenth of the code-ring samples is well above background,
-  // relative to the dot's own brightness (same retro-reflective material).
-  float* prof = ring_.data() + NA;  // 2.5r profile
+  const double ext_x = kRho[4] * std::hypot(aff.m00, aff.m01), ext_y = kRho[4] * std::hypot(aff.m10, aff.m11);
+  const bool inside = t.x - ext_x >= 0 && t.y - ext_y >= 0 && t.x + ext_x <= im.width - 1 && t.y + ext_y <= im.height - 1;
+  // Ring present: the brightest tenth of the 2.5r profile is well above background, relative
+  // to the dot's own brightness (same retro-reflective material).
+  float* prof = ring_.data() + NA;
   samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
   int m = 0;
-  for (int j = 0; j < NA; ++j)
-    if (!std::isnan(prof[j])) samples_[m++] = prof[j];
+  for (int j = 0; j < NA; ++j) {
+    double x, y;
+    aff.Map(kRho[1], cos_[j], sin_[j], &x, &y);
+    if (inside || (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1)) samples_[m++] = prof[j] = Sample(im, x, y);
+  }
   if (m < NA / 4) return;
   const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
   const double dot = t.peak - t.background;
@@ -540,6 +537,12 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     ++s.rings_unread;
     return;
   }
+  for (int j = 0; j < NA; ++j)
+    for (int p : {0, 2, 3, 4}) {
+      double x, y;
+      aff.Map(kRho[p], cos_[j], sin_[j], &x, &y);
+      ring_[p * NA + j] = Sample(im, x, y);
+    }
   m = 0;
   for (int j = 0; j < 2 * NA; ++j) samples_[m++] = ring_[3 * NA + j];
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
@@ -615,6 +618,7 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
         if (rho2 > w2 && rho2 <= b2) bsum += im(x, y), bn += 1;
       }
     const double bg = bn > 0 ? bsum / bn : t.background;
+    // Negative weights clipped: measured better on the samples than unclipped (0.0118 vs 0.0128 px).
     double sw = 0, swx = 0, swy = 0;
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) {

@@ -95,13 +95,14 @@ class Detector {
   struct Component {
     int x0, x1, y0, y1;
     std::int64_t area;
+    double sum_x, sum_y;
     int run_begin, run_count;
     bool edge;
+    bool suppressed;  // inside the ring zone of a coded target
   };
   struct Candidate {
     Target t;
     double half_level;
-    bool suppressed;
     int phase;              // of the read ring: sample index where sector 0 starts
     std::uint32_t word;     // the bits as read, sector 0 first
     double ring_contrast;   // DN
@@ -123,14 +124,13 @@ class Detector {
   int grid_w_ = 0, grid_h_ = 0;
   std::vector<float> grid_bg_, grid_tmp_, samples_, noise_;
   // segmentation
-  std::vector<float> thr_row_f_, thr_fx_;
-  std::vector<int> thr_x_;
+  std::vector<float> thr_row_f_;
   std::vector<std::uint8_t> thr_row8_;
   std::vector<std::uint16_t> thr_row_;
   template <typename T> std::vector<T>& ThresholdRow();
   std::vector<std::uint8_t> mask_row_;
   std::vector<Run> runs_;
-  std::vector<int> parent_, label_, order_;
+  std::vector<int> parent_, label_, order_, comp_order_;
   std::vector<Component> comps_;
   std::vector<Candidate> cands_;
   // per blob
