@@ -56,3 +56,56 @@ def match(det, truth: list[dict], shape: tuple[int, int], radius_px: float = 2.0
         if min(x, y, w - 1 - x, h - 1 - y) >= ignore_near_px:
             m.false_positives_inside.append((float(x), float(y), int(det.ids[i])))
     return m
+
+
+@dataclass
+class RenderedStats:
+    frames: int = 0
+    errors: list = field(default_factory=list)
+    wrong_ids: list = field(default_factory=list)  # (frame, true id, reported id)
+    unread: list = field(default_factory=list)  # (frame, id) fully visible coded, r >= 4 px, no ID
+    false_positives: list = field(default_factory=list)  # (frame, x, y, id)
+    n_coded: int = 0  # fully visible coded targets with r >= 4 px
+    n_decoded: int = 0
+    n_occluded_coded: int = 0
+    detect_ms: list = field(default_factory=list)
+
+    @property
+    def rms_px(self) -> float:
+        e = np.vstack(self.errors) if self.errors else np.zeros((0, 2))
+        return float(np.sqrt((e**2).sum(axis=1).mean())) if len(e) else float("nan")
+
+
+def evaluate_rendered(seeds, *, bits: int = 14, **render_options) -> RenderedStats:
+    """Renders a sample-like field from a random pose per seed (blur σ 0.6–0.9 px) and scores
+    photopose.detect against the truth: centres of fully visible targets, IDs of every target
+    (occluded or cut ones must not get a wrong ID), detections far from any target."""
+    import time
+
+    import photopose
+    from photopose_mocks import render, scenes
+
+    stats = RenderedStats()
+    camera = scenes.sample_camera()
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        scene = scenes.sample_like_field(seed=seed)
+        r = render.render_frame(camera, scenes.random_view(rng, scene), scene, seed=seed,
+                                blur_sigma_px=float(rng.uniform(0.6, 0.9)), **render_options)
+        t0 = time.perf_counter()
+        det = photopose.detect(r.image, bits=bits)
+        stats.detect_ms.append(1e3 * (time.perf_counter() - t0))
+        targets = r.truth["targets"]
+        visible = [t for t in targets if t["fully_visible"]]
+        stats.errors.append(match(det, visible, r.image.shape).errors)
+        everything = match(det, targets, r.image.shape)
+        stats.wrong_ids += [(seed, *w) for w in everything.wrong_ids]
+        stats.false_positives += [(seed, *p) for p in everything.false_positives_inside]
+        big = [t for t in visible if t["coded"] and t["radius_px"] >= 4.0]
+        m = match(det, big, r.image.shape)
+        stats.n_coded += len(big)
+        stats.n_decoded += m.n_decoded
+        stats.unread += [(seed, i) for i in m.unread_coded + m.missed]
+        stats.n_occluded_coded += sum(1 for t in targets if t["coded"] and t["occluded"])
+        stats.frames += 1
+    return stats

@@ -190,18 +190,10 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       continue;
     }
     Candidate cand;
-    if (!Measure(image, c, &cand)) continue;
-    Decode(image, &cand);
-    cands_.push_back(cand);
-    if (!cand.t.coded) continue;
-    const Affine aff(cand.t);
-    const double reach = 3.8 * cand.t.a;
-    for (std::size_t j = i + 1; j < comp_order_.size(); ++j) {
-      Component& e = comps_[comp_order_[j]];
-      const double ex = e.sum_x / e.area, ey = e.sum_y / e.area;
-      if (e.suppressed || std::abs(ex - cand.t.x) > reach || std::abs(ey - cand.t.y) > reach) continue;
-      const double rho = aff.Rho(ex, ey);
-      e.suppressed = rho > 1.2 && rho < 3.8;
+    if (Measure(image, c, &cand)) {
+      Accept(image, &cand, i + 1, 0);
+    } else if (shape_rejected_) {
+      Split(image, c, i + 1);
     }
   }
   for (Candidate& c : cands_) {
@@ -214,6 +206,82 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
             [](const Target& p, const Target& q) { return p.y < q.y || (p.y == q.y && p.x < q.x); });
   s.targets = static_cast<int>(result_.targets.size());
   return result_;
+}
+
+// Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
+// `next` in comp_order_ (and the split parts from `split_next`) that lie in its ring zone.
+template <typename T>
+void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
+  Decode(image, cand);
+  cands_.push_back(*cand);
+  if (!cand->t.coded) return;
+  const Affine aff(cand->t);
+  const double reach = 3.8 * cand->t.a;
+  const auto claim = [&](Component& e) {
+    const double ex = e.sum_x / e.area, ey = e.sum_y / e.area;
+    if (e.suppressed || std::abs(ex - cand->t.x) > reach || std::abs(ey - cand->t.y) > reach) return;
+    const double rho = aff.Rho(ex, ey);
+    e.suppressed = rho > 1.2 && rho < 3.8;
+  };
+  for (std::size_t j = next; j < comp_order_.size(); ++j) claim(comps_[comp_order_[j]]);
+  for (std::size_t j = split_next; j < split_comps_.size(); ++j) claim(split_comps_[j]);
+}
+
+// A component that is no ellipse may be a dot merged with its own code ring (steep views,
+// blur across a narrow dark annulus) or with a glint: its half-maximum set, left in
+// blob_mask_ by Measure, is split into 8-connected parts, each measured on its own.
+template <typename T>
+void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t next) {
+  const int wx0 = c.x0 - 1, wy0 = c.y0 - 1, ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
+  split_mask_.assign(blob_mask_.begin(), blob_mask_.end());
+  split_comps_.clear();
+  const double min_area = kPi * options_.min_radius_px * options_.min_radius_px;
+  for (int start = 0; start < ww * wh; ++start) {
+    if (split_mask_[start] != 2) continue;
+    pixels_.clear();
+    stack_.clear();
+    stack_.push_back(start);
+    split_mask_[start] = 3;
+    while (!stack_.empty()) {
+      const int p = stack_.back();
+      stack_.pop_back();
+      pixels_.push_back(p);
+      const int px = p % ww, py = p / ww;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int qx = px + dx, qy = py + dy;
+          if (qx < 0 || qy < 0 || qx >= ww || qy >= wh) continue;
+          const int q = qy * ww + qx;
+          if (split_mask_[q] == 2) split_mask_[q] = 3, stack_.push_back(q);
+        }
+    }
+    if (pixels_.size() < min_area) continue;
+    std::sort(pixels_.begin(), pixels_.end());
+    Component part{ww, -1, wh, -1, 0, 0, 0, static_cast<int>(order_.size()), 0, false, false};
+    for (std::size_t k = 0; k < pixels_.size();) {
+      const int y = pixels_[k] / ww, x0 = pixels_[k] % ww;
+      std::size_t e = k + 1;
+      while (e < pixels_.size() && pixels_[e] == pixels_[e - 1] + 1 && pixels_[e] / ww == y) ++e;
+      const int x1 = x0 + static_cast<int>(e - k) - 1, len = x1 - x0 + 1;
+      runs_.push_back({wy0 + y, wx0 + x0, wx0 + x1});
+      order_.push_back(static_cast<int>(runs_.size()) - 1);
+      ++part.run_count;
+      part.x0 = std::min(part.x0, wx0 + x0), part.x1 = std::max(part.x1, wx0 + x1);
+      part.y0 = std::min(part.y0, wy0 + y), part.y1 = std::max(part.y1, wy0 + y);
+      part.area += len;
+      part.sum_x += 0.5 * (2 * (wx0 + x0) + len - 1) * len;
+      part.sum_y += static_cast<double>(wy0 + y) * len;
+      k = e;
+    }
+    split_comps_.push_back(part);
+  }
+  if (split_comps_.size() < 2) return;
+  std::sort(split_comps_.begin(), split_comps_.end(), [](const Component& p, const Component& q) { return p.area > q.area; });
+  for (std::size_t k = 0; k < split_comps_.size(); ++k) {
+    if (split_comps_[k].suppressed) continue;
+    Candidate cand;
+    if (Measure(image, split_comps_[k], &cand)) Accept(image, &cand, next, k + 1);
+  }
 }
 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
@@ -375,6 +443,7 @@ void Detector::Segment(const ImageView<T>& im) {
 template <typename T>
 bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* out) {
   DetectionSummary& s = result_.summary;
+  shape_rejected_ = false;
   const int wx0 = c.x0 - 1, wy0 = c.y0 - 1;
   const int ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
   blob_mask_.assign(static_cast<std::size_t>(ww) * wh, 0);
@@ -474,12 +543,13 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   const double edge_rms_px = std::sqrt(ss / ne) * r_eq;
   const double limit = std::max(options_.edge_rms_floor_px, options_.max_edge_rms * r_eq);
   const double fill = n / (kPi * a * b);
-  if (r_eq < r_min || r_eq > options_.max_radius_px) {
+  if (b < r_min || r_eq > options_.max_radius_px) {
     ++s.rejected_size;
     return false;
   }
   if (edge_rms_px > limit || a > options_.max_axis_ratio * b || fill < 0.8 || fill > 1.25) {
     ++s.rejected_shape;
+    shape_rejected_ = true;
     return false;
   }
   Target& t = out->t;
@@ -547,6 +617,16 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   for (int j = 0; j < 2 * NA; ++j) samples_[m++] = ring_[3 * NA + j];
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
+  // Occluders in front of the target (not retro-reflective) are darker than the background
+  // around it: any dark sample clearly below the local background means the ring may be
+  // partly hidden, whole sectors included, so it is not read.
+  const double hidden = t.background - std::max(4.0 * s.noise_sigma, 0.03 * contrast);
+  for (int j = 0; j < 2 * NA; ++j) {
+    if (ring_[3 * NA + j] < hidden) {
+      ++s.rings_unread;
+      return;
+    }
+  }
   for (int j = 0; j < NA; ++j) {
     if (ring_[3 * NA + j] > dark + 0.3 * contrast) {
       ++s.rings_unread;
@@ -574,7 +654,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
         const double v = ring_[p * NA + (best_o + NS * k + i) % NA];
-        if (bit ? v < mid + margin : v > mid - margin) {
+        if ((bit ? v < mid + margin : v > mid - margin) || v < hidden) {
           ++s.rings_unread;
           return;
         }

@@ -113,6 +113,8 @@ class Detector {
   template <typename T> void Segment(const ImageView<T>& image);
   template <typename T> bool Measure(const ImageView<T>& image, const Component& c, Candidate* out);
   template <typename T> void Decode(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next);
+  template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
   template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
   double BackgroundAt(double x, double y) const;
@@ -134,7 +136,10 @@ class Detector {
   std::vector<Component> comps_;
   std::vector<Candidate> cands_;
   // per blob
-  std::vector<std::uint8_t> blob_mask_;
+  std::vector<std::uint8_t> blob_mask_, split_mask_;
+  std::vector<int> pixels_, stack_;
+  std::vector<Component> split_comps_;
+  bool shape_rejected_ = false;
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
   std::vector<double> cos_, sin_;  // ring sample directions

@@ -1,0 +1,77 @@
+"""Detection on rendered frames (photopose_mocks.render): centre error, decode rate and wrong
+IDs over many random poses with occluders, glints and cable ties; and the same on the shared
+samples. Prints tables. Usage: bench_detection.py [--frames N] (default 1000)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+import photopose  # noqa: E402
+from detection_truth import evaluate_rendered, match  # noqa: E402
+from photopose.imageio import read_image  # noqa: E402
+
+
+def samples_table() -> None:
+    from conftest import SAMPLES
+
+    if not (SAMPLES / "truth.json").is_file():
+        print(f"shared samples not found at {SAMPLES}")
+        return
+    truth = json.loads((SAMPLES / "truth.json").read_text())
+    print(f"\nshared samples ({SAMPLES})")
+    print(f"{'frame':<12} {'method':<9} {'targets':>7} {'found':>6} {'rms px':>8} {'max px':>7} {'coded':>6} {'decoded':>8} {'wrong':>6}")
+    for method in ("centroid", "ellipse"):
+        for frame in truth["images"]:
+            image = read_image(SAMPLES / frame["image"])
+            det = photopose.detect(image, bits=truth["bits"], centre_method=method)
+            m = match(det, frame["targets"], image.shape)
+            e = np.hypot(*m.errors.T)
+            print(f"{frame['image']:<12} {method:<9} {len(frame['targets']):>7} {len(m.errors):>6} {np.sqrt((e**2).mean()):8.4f} "
+                  f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
+
+
+def rendered_table(frames: int) -> int:
+    print(f"\nrendered frames: sample-like field, random pose, blur σ 0.6–0.9 px, 8 bit ({frames} frames per row)")
+    print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
+    status = 0
+    rows = [
+        ("none", {}),
+        ("3 occluders, 4 glints, 2 cable ties", dict(occluders=3, glints=4, cable_ties=2)),
+        ("12 occluders, 8 glints, 4 cable ties", dict(occluders=12, glints=8, cable_ties=4)),
+    ]
+    for k, (name, opts) in enumerate(rows):
+        t0 = time.perf_counter()
+        s = evaluate_rendered(range(1000 * k, 1000 * k + frames), **opts)
+        e = np.hypot(*np.vstack(s.errors).T)
+        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.wrong_ids):>9} "
+              f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
+        for w in s.wrong_ids[:5]:
+            print(f"   wrong ID: frame seed {w[0]}, true {w[1]}, reported {w[2]}")
+        status |= bool(s.wrong_ids)
+    return status
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--frames", type=int, default=1000)
+    args = ap.parse_args()
+    samples_table()
+    try:
+        import photopose_mocks.render  # noqa: F401
+    except ImportError:
+        print("renderer (photopose_mocks.render) not available: rendered-frame rows skipped")
+        return 0
+    return rendered_table(args.frames)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
