@@ -107,7 +107,7 @@ TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {
 
 TEST(Detector, RingCutByEdgeHasNoId) {
   Scene s;
-  s.Target(18.0, 120.0, 6.0, ValidCodes(14)[7], 14, 0);  // ring reaches x = 0
+  s.Target(15.0, 120.0, 6.0, ValidCodes(14)[7], 14, 0);  // ring (to 3r = 18 px) cut at x = 0
   Detector det;
   const DetectionResult& r = det.Detect(s.View());
   for (const Target& t : r.targets) EXPECT_EQ(t.id, -1);

@@ -572,10 +572,12 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
 
 // Reads the code ring in the dot's normalised frame. Three concentric profiles (2.25r, 2.5r,
 // 2.75r) of 8 samples per sector; the sector phase is the one whose sector cores are furthest
-// from the mid level. A bit is accepted only if the core samples of all three profiles agree
-// with margin, and the dark annulus (1.5r) must be dark all round. The dark level is the
-// median of the annulus and the outside (3.45r); the outside itself may hold parts of a
-// neighbour's ring (targets on the samples are that close), so it is not required dark.
+// from the mid level. A bit is accepted only if the 4 core samples of all three profiles are
+// on its side of mid (the middle two by a margin), no sample of the annulus (1.5r) or of the
+// ring is darker than the background (an occluder), and the annulus is dark all round. The
+// dark level is the median of the annulus and the outside (3.45r); the outside itself may hold
+// parts of a neighbour's ring (targets on the samples are that close) or an occluder next to
+// the target, so it is not tested.
 template <typename T>
 void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
@@ -584,8 +586,12 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   static const double kRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
   ring_.resize(kProfiles * NA);
   const Affine aff(t);
-  const double ext_x = kRho[4] * std::hypot(aff.m00, aff.m01), ext_y = kRho[4] * std::hypot(aff.m10, aff.m11);
-  const bool inside = t.x - ext_x >= 0 && t.y - ext_y >= 0 && t.x + ext_x <= im.width - 1 && t.y + ext_y <= im.height - 1;
+  // The whole code ring (to 3r) must be in the frame to be read; samples further out may not be.
+  const auto within = [&](double rho) {
+    const double ex = rho * std::hypot(aff.m00, aff.m01), ey = rho * std::hypot(aff.m10, aff.m11);
+    return t.x - ex >= 0 && t.y - ey >= 0 && t.x + ex <= im.width - 1 && t.y + ey <= im.height - 1;
+  };
+  const bool inside = within(3.0);
   // Ring present: the brightest tenth of the 2.5r profile is well above background, relative
   // to the dot's own brightness (same retro-reflective material).
   float* prof = ring_.data() + NA;
@@ -607,21 +613,24 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     ++s.rings_unread;
     return;
   }
+  const bool outside_in = within(kRho[4]);
   for (int j = 0; j < NA; ++j)
     for (int p : {0, 2, 3, 4}) {
       double x, y;
       aff.Map(kRho[p], cos_[j], sin_[j], &x, &y);
-      ring_[p * NA + j] = Sample(im, x, y);
+      const bool ok = p != 4 || outside_in || (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1);
+      ring_[p * NA + j] = ok ? Sample(im, x, y) : std::numeric_limits<float>::quiet_NaN();
     }
   m = 0;
-  for (int j = 0; j < 2 * NA; ++j) samples_[m++] = ring_[3 * NA + j];
+  for (int j = 0; j < 2 * NA; ++j)
+    if (!std::isnan(ring_[3 * NA + j])) samples_[m++] = ring_[3 * NA + j];
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
   // Occluders in front of the target (not retro-reflective) are darker than the background
   // around it: any dark sample clearly below the local background means the ring may be
   // partly hidden, whole sectors included, so it is not read.
   const double hidden = t.background - std::max(4.0 * s.noise_sigma, 0.03 * contrast);
-  for (int j = 0; j < 2 * NA; ++j) {
+  for (int j = 0; j < NA; ++j) {  // the annulus; beyond 3r (not the target) may be hidden
     if (ring_[3 * NA + j] < hidden) {
       ++s.rings_unread;
       return;
@@ -654,7 +663,8 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
         const double v = ring_[p * NA + (best_o + NS * k + i) % NA];
-        if ((bit ? v < mid + margin : v > mid - margin) || v < hidden) {
+        const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
+        if ((bit ? v < mid + m : v > mid - m) || v < hidden) {
           ++s.rings_unread;
           return;
         }
