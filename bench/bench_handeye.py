@@ -14,7 +14,8 @@ resection), at calibration and at test. Reported:
      must be ≤ 0.015 mm and ≤ 0.0015°.
   B. median attitude error of the end pose vs the truth: 4 stations solved jointly, and a
      tool definition (6 points) fitted by SVD, against one station; must be ≥ 1.7× better.
-  C. false flags on consistent stations, and detection of a station whose CP2 is off 0.2 mm.
+  C. false flags on consistent stations, and detection of a station whose CP2 is off
+     0.2 mm or 0.5 mm.
 
 Usage: bench/bench_handeye.py [--trials 100] [--rendered 6] [--seed 0]
 """
@@ -36,7 +37,7 @@ from photopose_mocks import render, scenes
 N_CAL, N_TEST = 4, 2
 # Three more reflector nests on the tool for the SVD fit (M, mm), beyond CP1–CP3.
 TOOL_EXTRA = np.array([[180.0, 155.9, 60.0], [-60.0, 100.0, 80.0], [90.0, -80.0, 40.0]])
-BAD_CP2_OFFSET_MM = np.array([0.0, 0.2, 0.0])
+BAD_CP2_OFFSETS_MM = (0.2, 0.5)  # a station whose CP2 is off by this (along M's y) should be flagged
 DEFAULT_CENTRE_SIGMA_PX = 0.02  # used only when nothing is rendered
 
 
@@ -111,7 +112,8 @@ def calibration(trial: int, rendered: bool, rendering: Rendering, refused: list)
             return rendering.resect(hs, camera, field, W_from_P, seed=100 * trial + k)
         return resect_true_centres(camera, field, W_from_P, sigma_px, rng)
 
-    st3, st6, fl3, fl6, bad3 = [], [], [], [], []
+    st3, st6, fl3, fl6 = [], [], [], []
+    bad = [[] for _ in BAD_CP2_OFFSETS_MM]
     for s in range(N_CAL):
         pts = hs.measured_control(s, rng)
         pts3 = PointSet(pts.names[:3], pts.xyz[:3], pts.sigma[:3])
@@ -127,10 +129,13 @@ def calibration(trial: int, rendered: bool, rendering: Rendering, refused: list)
         fl3.append(he.Station(f"s{s}", hs.W_from_P[s], st3[-1].cov_W_from_P, cf3.W_from_M, cf3.covariance))
         fl6.append(he.Station(f"s{s}", hs.W_from_P[s], st6[-1].cov_W_from_P, cf6.W_from_M, cf6.covariance))
         if s == 2:
-            cfb = he.control_frame(PointSet(pts3.names, pts3.xyz + np.vstack([0 * BAD_CP2_OFFSET_MM, BAD_CP2_OFFSET_MM, 0 * BAD_CP2_OFFSET_MM]), pts3.sigma), "cp.csv")
-            bad3.append(he.station_from_resection("bad", res, cfb))
+            for k, off in enumerate(BAD_CP2_OFFSETS_MM):
+                xyz = pts3.xyz.copy()
+                xyz[1] += off * cf3.W_from_M.R[:, 1]
+                bad[k].append(he.station_from_resection("bad", res, he.control_frame(PointSet(pts3.names, xyz, pts3.sigma), "cp.csv")))
         else:
-            bad3.append(st3[-1])
+            for b in bad:
+                b.append(st3[-1])
     sets = {METHODS[0]: (st3[:1], fl3[:1]), METHODS[1]: (st3, fl3), METHODS[2]: (st6[:1], fl6[:1]), METHODS[3]: (st6, fl6)}
     sols = {m: (he.solve(a), he.solve(b)) for m, (a, b) in sets.items()}
     out = {m: {"diff": [], "err": [], "att": [], "att_floor": [], "pos": [], "pos_floor": [], "z": []} for m in METHODS}
@@ -168,8 +173,7 @@ def calibration(trial: int, rendered: bool, rendering: Rendering, refused: list)
             e[3:] = np.radians(e[3:])
             o["z"].append(e / s)
     flags = {"false": sum(len(sols[m][0].flagged) for m in (METHODS[1], METHODS[3])), "solves": 2}
-    b = he.solve(bad3)
-    flags["bad_caught"] = b.flagged == ["bad"]
+    flags["bad_caught"] = [he.solve(b).flagged == ["bad"] for b in bad]
     return {"methods": out, "flags": flags}
 
 
@@ -234,9 +238,11 @@ def main() -> int:
 
     false = sum(r["flags"]["false"] for r in results)
     solves = sum(r["flags"]["solves"] for r in results)
-    caught = sum(r["flags"]["bad_caught"] for r in results)
+    caught = np.sum([r["flags"]["bad_caught"] for r in results], axis=0)
     print(f"\nC. station check (χ² > {he.CHI2_6_999} with 6 dof): consistent stations flagged in {false} of {solves * N_CAL} "
-          f"({solves} joint solves); a station with CP2 off {np.linalg.norm(BAD_CP2_OFFSET_MM):.1f} mm caught alone in {caught} of {len(results)}")
+          f"({solves} joint solves of {N_CAL})")
+    for off, c in zip(BAD_CP2_OFFSETS_MM, caught):
+        print(f"  a station whose CP2 is off {off} mm: flagged (and only it) in {c} of {len(results)} calibrations")
     return 0 if ok_a and gain >= 1.7 else 1
 
 
