@@ -128,6 +128,8 @@ def test_bad_station_is_flagged_and_left_out():
     # Two stations that disagree cannot be told apart: refused, both flagged.
     r2 = he.solve([stations[0], stations[2]])
     assert not r2.ok and set(r2.flagged) == {"s0", "s2"} and "disagree" in r2.reason
+    rms, rows = he.control_point_residuals(r2, [stations[0], stations[2]])
+    assert np.isnan(rms) and len(rows) == 6 and not any(row["used"] for row in rows)
 
 
 def test_datum_rms_is_zero_for_one_3_point_station_and_reports_spread():

@@ -238,20 +238,21 @@ def control_point_residuals(result: HandEye, stations: list[Station]) -> tuple[f
     hand-eye transform put them: p_W − W_from_P ∘ P_from_M ∘ p_M, with p_M the tool
     definition, or for the 3-point frame the points' mean coordinates in M over the stations.
     Returns the RMS (datum_rms_mm) and the per-point residuals."""
-    used = [s for s, r in zip(stations, result.stations) if r.used]
+    used = [s for s, r in zip(stations, result.stations) if r.used and s.control is not None]
+    ref = used or [s for s in stations if s.control is not None]  # nothing used: the result is refused anyway
+    if not ref:
+        return math.nan, []
     P_from_M = result.M_from_P.inverse()
     rows, sq = [], []
-    names = used[0].control.names if used else []
-    nominal = used[0].control.nominal_M if used else None
-    if nominal is None and used:
-        common = [n for n in names if all(n in s.control.names for s in used)]
-        nominal = np.mean([s.W_from_M.inverse().apply(s.control.xyz_W[[s.control.names.index(n) for n in common]]) for s in used], axis=0)
-        names = common
+    names, nominal = ref[0].control.names, ref[0].control.nominal_M
+    if nominal is None:
+        names = [n for n in names if all(n in s.control.names for s in ref)]
+        nominal = np.mean([s.W_from_M.inverse().apply(s.control.xyz_W[[s.control.names.index(n) for n in names]]) for s in ref], axis=0)
     for s, r in zip(stations, result.stations):
         if s.control is None:
             continue
         idx = [s.control.names.index(n) for n in names if n in s.control.names]
-        nom = np.array([nominal[names.index(n)] for n in names if n in s.control.names])
+        nom = np.array([nominal[names.index(n)] for n in names if n in s.control.names]).reshape(-1, 3)
         pred = (s.W_from_P @ P_from_M).apply(nom)
         for k, p_pred in zip(idx, pred):
             d = s.control.xyz_W[k] - p_pred
