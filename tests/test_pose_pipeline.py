@@ -205,3 +205,28 @@ def test_correction_rejects_bad_tolerance():
         pipeline.correction(Pose(), Pose(), -1.0, 0.1)
     with pytest.raises(ValueError, match="tol_deg"):
         pipeline.correction(Pose(), Pose(), 1.0, float("nan"))
+
+
+def test_measure_end_pose_on_the_shared_samples(samples):
+    """The real detection and resection on the independent renderer's frames."""
+    import json
+
+    from photopose.imageio import read_image
+    from photopose.io import read_field
+
+    camera = photopose.read_camera(samples / "camera.json")
+    field = read_field(samples / "field.csv")
+    truth = json.loads((samples / "truth.json").read_text())["images"]
+    for frame in truth:
+        W_from_P = Pose(np.array(frame["pose_W_from_P"]["R"]), np.array(frame["pose_W_from_P"]["t"]))
+        r = pipeline.measure_end_pose(read_image(samples / frame["image"]), camera, field, M_FROM_P)
+        assert r.ok, r.reason
+        true_W_from_M = W_from_P @ M_FROM_P.inverse()
+        err = unc.tangent_difference(r.W_from_M, true_W_from_M)
+        assert np.linalg.norm(err[:3]) < 0.1 and np.degrees(np.linalg.norm(err[3:])) < 0.005, (err, r.sigma)
+        # The error is within a few σ of the propagated uncertainty.
+        assert (np.abs(r.W_from_M.opk() - true_W_from_M.opk()) < 5 * r.sigma + np.r_[0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4]).all()
+        assert r.error_code == 0 and r.n_points >= 6 and r.timing_ms["total"] > 0
+    blank = np.zeros((2048, 2448), np.uint8)
+    r = pipeline.measure_end_pose(blank, camera, field, M_FROM_P)
+    assert not r.ok and r.error_code == pipeline.ERROR_TOO_FEW_TARGETS
