@@ -52,11 +52,19 @@ class SurveyOptions:
 
 @dataclass
 class ImageTargets:
-    """The detections of one image: ids (int64, −1 for a plain dot) and centres (N×2 px)."""
+    """The detections of one image: ids (int64, −1 for a plain dot), centres (N×2 px) and,
+    optionally, each centre dot's semi-major axis (px)."""
 
     name: str
     ids: np.ndarray
     xy: np.ndarray
+    size_px: np.ndarray | None = None
+
+    @classmethod
+    def from_detections(cls, name: str, det) -> "ImageTargets":
+        """From a photopose.detect result."""
+        axes = np.asarray(det.axes, dtype=float).reshape(-1, 2)
+        return cls(name, np.asarray(det.ids, dtype=np.int64), np.asarray(det.xy, dtype=float).reshape(-1, 2), axes.max(axis=1))
 
 
 @dataclass
@@ -265,12 +273,13 @@ def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, opt
     usable = [i for i in range(len(images)) if i not in {r["index"] for r in rejected}]
     f_px = float(intr[0])
     norm = {i: dict(zip(coded[i], _normalise(np.array(list(coded[i].values())), intr))) for i in usable}
-    # Best pair: many common targets and a wide angle between the pair's views.
+    # Best pair: many common targets and a wide angle between the pair's views. The relative
+    # orientation is tried on the pairs with the most common targets only.
+    pairs = [(len(set(norm[a]) & set(norm[b])), a, b) for a, b in combinations(usable, 2)]
+    pairs = sorted((p for p in pairs if p[0] >= max(options.min_coded, 8)), reverse=True)[:12]
     best = None
-    for a, b in combinations(usable, 2):
+    for _, a, b in pairs:
         common = sorted(set(norm[a]) & set(norm[b]))
-        if len(common) < max(options.min_coded, 8):
-            continue
         n1 = np.array([norm[a][t] for t in common])
         n2 = np.array([norm[b][t] for t in common])
         C_from_P2, method, rms, angle = _relative_orientation(n1, n2, f_px)
@@ -314,7 +323,12 @@ def _orient(images: list[ImageTargets], coded: list[dict], intr: np.ndarray, opt
         img = np.array([norm[i][t] for t in ts])
         ok, rvec, tvec, inl = cv2.solvePnPRansac(obj, img, K, None, reprojectionError=5.0 / f_px, flags=cv2.SOLVEPNP_EPNP)
         if not ok or inl is None or len(inl) < options.min_coded:
-            rejected.append({"index": i, "image": images[i].name, "reason": "resection failed"})
+            if len(ts) < len(coded[i]) / 2:
+                # Few ids in common and those do not fit: ids shared by chance with another field.
+                raise InputError(images[i].name, f"its {len(coded[i])} coded targets do not fit the block (only "
+                                 f"{0 if inl is None else len(inl)} of {len(ts)} common ones agree): an image of another field?")
+            rejected.append({"index": i, "image": images[i].name,
+                             "reason": f"resection failed: only {0 if inl is None else len(inl)} of {len(ts)} common coded targets agree"})
             usable.remove(i)
             continue
         inl = inl.ravel()
@@ -337,11 +351,17 @@ def _add_plain_dots(images: list[ImageTargets], block: _Block, options: SurveyOp
     coded_pts = np.array(list(block.points.values()))
     dots, dots_n = {}, {}
     for i in oriented:
-        xy = images[i].xy[images[i].ids < 0]
+        im = images[i]
+        xy = im.xy[im.ids < 0]
         if len(xy) and len(coded_pts):
-            # An undecoded coded target shows up as a plain dot on a coded point's image.
+            # Blobs on a coded target (its centre when the ring was not read, a lone code
+            # sector) are no plain targets: drop dots within the ring (3 dot radii) of a
+            # coded point's image.
+            radius = 3 * gate
+            if im.size_px is not None and (im.ids >= 0).any():
+                radius = max(radius, 3.5 * float(np.median(im.size_px[im.ids >= 0])))
             uv = photopose.bundle_project(intr, block.poses[i], coded_pts)
-            near = np.min(np.linalg.norm(xy[:, None, :] - uv[None, :, :], axis=2), axis=1) < 3 * gate
+            near = np.min(np.linalg.norm(xy[:, None, :] - uv[None, :, :], axis=2), axis=1) < radius
             xy = xy[~near]
         dots[i] = xy
         dots_n[i] = _normalise(xy, intr)
@@ -368,10 +388,11 @@ def _add_plain_dots(images: list[ImageTargets], block: _Block, options: SurveyOp
         hb = np.column_stack([dots_n[b], np.ones(len(dots_n[b]))])
         lines = ha @ E.T  # epipolar line in b of each dot of a
         dist = np.abs(lines @ hb.T) / np.linalg.norm(lines[:, :2], axis=1)[:, None] * intr[0]
-        for p, q in zip(*np.nonzero(dist < gate)):
-            X, angle = _triangulate([(block.poses[a], dots_n[a][p]), (block.poses[b], dots_n[b][q])])
-            if angle >= options.min_angle_deg and _in_front(block.poses[a], X)[0] and _in_front(block.poses[b], X)[0]:
-                candidates.append(X)
+        p, q = np.nonzero(dist < gate)
+        if len(p):
+            Xa, front, angle, _ = _two_view(block.poses[a].inverse() @ block.poses[b], dots_n[a][p], dots_n[b][q])
+            keep = front & (angle >= options.min_angle_deg)
+            candidates += list(block.poses[a].apply(Xa[keep]))
     if not candidates:
         return {}
     X = np.array(candidates)
@@ -428,7 +449,7 @@ def survey(images: list[ImageTargets], camera: dict, control: PointSet | None = 
             continue
         others = set().union(*[set(coded[k]) for k in range(len(images)) if k != i and k not in bad])
         shared = len(set(coded[i]) & others)
-        if shared < 3:
+        if shared < 3 or (shared < options.min_coded and shared < len(coded[i]) / 2):
             raise InputError(im.name, f"only {shared} of its {len(coded[i])} coded targets appear in the other images: an image of another field?")
     if len(images) - len(rejected) < 2:
         raise MeasurementError(f"only {len(images) - len(rejected)} image(s) with at least {options.min_coded} coded targets, need 2")
