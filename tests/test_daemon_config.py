@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-import daemon_fakes  # noqa: F401  (installs driver stand-ins when missing)
 from photopose.daemon import config
 from photopose.daemon.config import ConfigError
 from photopose.daemon.registers import RESULT_LEN, VALUES_LEN, ErrorCode, Header, RegisterMap, Status, Values
@@ -54,6 +53,10 @@ colour = "red"
 mode = "sometimes"
 [status]
 port = "80"
+[logging]
+file = "no/such/dir/log.txt"
+[diagnostics]
+dir = "no/such/failed"
 """)
     text = open(path).read().replace('port = 1502', 'port = 70000\nword_order = "ABDC"\nresult_base = 5').replace('driver = "files"', 'driver = "usb"')
     text = text.replace('handeye = "handeye.json"', 'handeye = "missing.json"')
@@ -61,9 +64,10 @@ port = "80"
         config.parse(text, path)
     keys = {k for k, _, _ in e.value.errors}
     assert keys == {"plc2", "quality.max_rms_px", "quality.colour", "daemon.mode", "status.port", "plc.port",
-                    "plc.word_order", "plc.result_base", "camera.driver", "calibration.handeye"}
+                    "plc.word_order", "plc.result_base", "camera.driver", "calibration.handeye", "logging.file",
+                    "diagnostics.dir"}
     msg = str(e.value)
-    assert msg.startswith(path) and "plc.port = 70000: must be in 1..65535" in msg and "10 configuration error(s)" in msg
+    assert msg.startswith(path) and "plc.port = 70000: must be in 1..65535" in msg and "12 configuration error(s)" in msg
     assert "overlaps command block 0..13" in msg and "unknown key" in msg
 
 
@@ -71,7 +75,11 @@ def test_required_keys_and_driver_specific_keys(tmp_path):
     with pytest.raises(ConfigError) as e:
         config.parse('[camera]\ndriver = "aravis"\n', str(tmp_path / "c.toml"))
     keys = {k for k, _, _ in e.value.errors}
-    assert {"calibration.camera", "calibration.field", "calibration.handeye"} <= keys
+    assert keys == {"camera.driver", "calibration.camera", "calibration.field", "calibration.handeye"}
+    assert "setting 'address' is required" in str(e.value), "the driver checks its own settings"
+    with pytest.raises(ConfigError) as e:
+        config.parse('[camera]\ndriver = "aravis"\naddress = "127.0.0.5"\nexposure = 5\n', str(tmp_path / "c.toml"))
+    assert "unknown setting(s) exposure" in str(e.value)
     with pytest.raises(ConfigError) as e:
         config.parse('[camera]\ndriver = "files"\npath = "nothing*.png"\n[calibration]\ncamera=1\nfield="f"\nhandeye="h"\nbits=13', str(tmp_path / "c.toml"))
     errors = {k: why for k, _, why in e.value.errors}
@@ -115,3 +123,28 @@ def test_register_map_rejects_overlap_and_bad_order():
     with pytest.raises(ValueError, match="word order"):
         RegisterMap(0, 100, "ABDC")
     RegisterMap(37, 0)  # adjacent blocks are fine
+
+
+def test_example_config_matches_the_schema():
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "packaging" / "cell.example.toml"
+    with pytest.raises(ConfigError) as e:
+        config.parse(path.read_text(), str(path))
+    # only what cannot exist on a development machine: the cell's own files
+    expected = {"calibration.camera", "calibration.field", "calibration.handeye"}
+    if not Path("/var/lib/photopose").is_dir():
+        expected.add("diagnostics.dir")
+    assert {k for k, _, _ in e.value.errors} == expected
+
+
+def test_tracker_section_optional_and_checked(tmp_path):
+    path = write_cell(tmp_path)
+    assert config.parse(open(path).read(), path).tracker["enabled"] is False
+    cfg = config.parse(open(path).read() + '[tracker]\nkind = "ascii"\nhost = "127.0.0.1"\nport = 5000\nrequired = true\n', path)
+    assert cfg.tracker["enabled"] and cfg.tracker["settings"] == {"host": "127.0.0.1", "port": 5000} and cfg.tracker["point"] == "CP1"
+    with pytest.raises(ConfigError) as e:
+        config.parse(open(path).read() + '[tracker]\nport = 5000\n', path)
+    assert [k for k, _, _ in e.value.errors] == ["tracker.kind"]
+    with pytest.raises(ConfigError, match="bad tracker settings"):
+        config.parse(open(path).read() + '[tracker]\nkind = "ascii"\nport = 5000\n', path)

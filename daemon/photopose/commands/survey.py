@@ -47,7 +47,8 @@ def _detect_all(paths: list[str], bits: int):
 
 def run(args) -> int:
     from photopose.cli import emit
-    from photopose.io import read_points, write_field, write_json
+    from photopose import camera_from_dict, write_camera
+    from photopose.io import read_points, write_field
     from photopose.survey import SurveyOptions, read_camera_dict, survey
 
     if args.camera_out and not args.self_calibrate:
@@ -75,10 +76,10 @@ def run(args) -> int:
     # All inputs were good and the block adjusted: write the outputs, each atomically.
     write_field(args.out, res.field)
     if args.camera_out:
-        write_json(args.camera_out, res.camera)
+        write_camera(args.camera_out, camera_from_dict(res.camera))
 
     s = res.bundle.summary
-    sig = np.linalg.norm(res.field.sigma, axis=1) if res.field.sigma is not None else np.array([np.nan])
+    sig = np.linalg.norm(res.field.sigma, axis=1) if res.field.sigma is not None else None
     data = {
         "rms_px": s.rms_px,
         "n_images": len(res.W_from_P),
@@ -91,8 +92,10 @@ def run(args) -> int:
         "sigma0_px": s.sigma0_px,
         "images": [{"image": name, "rms_px": rms, **{"W_from_P" if res.frame == "W" else "C_from_P": {"R": res.W_from_P[name].R.tolist(), "t": res.W_from_P[name].t.tolist()}}}
                    for name, rms in res.image_rms_px.items()],
-        "point_sigma_mm": {"rms": float(np.sqrt(np.mean(sig**2))), "median": float(np.median(sig)), "max": float(np.max(sig))},
+        "point_sigma_mm": None if sig is None else {"rms": float(np.sqrt(np.mean(sig**2))), "median": float(np.median(sig)),
+                                                    "max": float(np.max(sig))},
         "datum": res.datum,
+        "relative_orientation": res.relative_orientation,
         "outliers": res.outliers,
         "camera": res.camera if args.self_calibrate else None,
         "warnings": res.warnings,
@@ -100,13 +103,17 @@ def run(args) -> int:
     }
     lines = [f"survey: {data['n_images']} images, {res.n_coded} coded + {res.n_plain} plain targets, "
              f"image RMS {s.rms_px:.4f} px (sigma0 {s.sigma0_px:.4f} px), {len(res.outliers)} outlier observations"]
+    ro = res.relative_orientation
+    lines.append(f"  start pair {ro['images'][0]} + {ro['images'][1]}: {ro['method']}, RMS {ro['rms_px']:.2f} px (start camera)")
     for r in res.rejected_images:
         lines.append(f"  rejected {r['image']}: {r['reason']}")
     lines += [f"  {name}: RMS {rms:.4f} px" for name, rms in res.image_rms_px.items()]
-    lines.append(f"  point sigma (3D): RMS {data['point_sigma_mm']['rms']:.4f} mm, max {data['point_sigma_mm']['max']:.4f} mm")
+    if sig is not None:
+        lines.append(f"  point sigma (3D): RMS {data['point_sigma_mm']['rms']:.4f} mm, max {data['point_sigma_mm']['max']:.4f} mm")
     if res.datum:
         lines.append(f"  datum ({res.datum['method']}, scale {res.datum['scale']:.6f}): RMS {res.datum['rms_mm']:.4f} mm over "
                      f"{len(res.datum['residuals'])} common points")
+        lines.append(f"    {'id':>6} {'dx':>9} {'dy':>9} {'dz':>9} {'d':>9}")
         lines += [f"    {r['id']:>6} {r['dx']:9.4f} {r['dy']:9.4f} {r['dz']:9.4f} {r['d']:9.4f} mm" for r in res.datum["residuals"]]
     if args.self_calibrate:
         lines.append("  camera: " + ", ".join(f"{k} {res.camera[k]:.6g}" for k in ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")))
