@@ -17,7 +17,7 @@ resection), at calibration and at test. Reported:
   C. false flags on consistent stations, and detection of a station whose CP2 is off
      0.2 mm or 0.5 mm.
 
-Usage: bench/bench_handeye.py [--trials 100] [--rendered 6] [--seed 0]
+Usage: bench/bench_handeye.py [--trials 100] [--rendered 6] [--seed 0] [--report DIR]
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ class Rendering:
 METHODS = ("1 station, CP1-3", "4 stations joint, CP1-3", "1 station, tool fit (6 pts)", "4 stations joint, tool fit")
 
 
-def calibration(trial: int, rendered: bool, rendering: Rendering, refused: list) -> dict | None:
+def calibration(trial: int, rendered: bool, rendering: Rendering, refused: list, report: list | None = None) -> dict | None:
     hs = scenes.handeye_stations(seed=trial, n_stations=N_CAL + N_TEST)
     names6 = hs.control_names + ["CP4", "CP5", "CP6"]
     hs.control_names, hs.control_in_M = names6, np.vstack([hs.control_in_M, TOOL_EXTRA])
@@ -151,6 +151,12 @@ def calibration(trial: int, rendered: bool, rendering: Rendering, refused: list)
                 refused.append(f"calibration {trial} test {j}: {ep.reason}")
                 continue
             W_from_P, cov_P = ep.W_from_P, np.asarray(ep.resection.covariance)
+            if report is not None:  # repeated frames at this test pose for the evaluate report
+                M_from_P = sols[METHODS[1]][0].M_from_P
+                name = f"c{trial}t{j}"
+                report.append((name, truth, [W_from_P @ M_from_P.inverse()] + [
+                    e.W_from_M for e in (pipeline.measure_end_pose(rendering.frame(hs, hs.W_from_P[k], seed=100 * trial + k + 50 * rep).image,
+                                                                   camera, field, M_from_P) for rep in (1, 2)) if e.ok]))
         else:
             res = resect(hs.W_from_P[k], k)
             if not res.ok:
@@ -182,11 +188,13 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--rendered", type=int, default=6, help="calibrations whose frames are rendered and detected")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--report", metavar="DIR", help="write measured.csv, reference.csv and report.html (evaluate) of the rendered test poses")
     args = ap.parse_args()
+    report = [] if args.report else None
     rendering, refused, results = Rendering(), [], []
     t0 = time.perf_counter()
     for i in range(args.trials):
-        r = calibration(args.seed + i, i < args.rendered, rendering, refused)
+        r = calibration(args.seed + i, i < args.rendered, rendering, refused, report)
         if r is not None:
             r["rendered"] = i < args.rendered
             results.append(r)
@@ -243,7 +251,29 @@ def main() -> int:
           f"({solves} joint solves of {N_CAL})")
     for off, c in zip(BAD_CP2_OFFSETS_MM, caught):
         print(f"  a station whose CP2 is off {off} mm: flagged (and only it) in {c} of {len(results)} calibrations")
+    if report:
+        write_report(args.report, report)
     return 0 if ok_a and gain >= 1.7 else 1
+
+
+def write_report(directory: str, report: list) -> None:
+    """The rendered test poses (4 stations joint, CP1-3) through `photopose evaluate`."""
+    import os
+
+    from photopose import evaluate as ev
+    from photopose.io import atomic_write
+
+    os.makedirs(directory, exist_ok=True)
+    header = "name,x,y,z,omega,phi,kappa\n"
+    with atomic_write(os.path.join(directory, "reference.csv")) as f:
+        f.write(header + "".join(f"{n}," + ",".join(f"{v:.6f}" for v in t.opk()) + "\n" for n, t, _ in report))
+    with atomic_write(os.path.join(directory, "measured.csv")) as f:
+        f.write(header + "".join(f"{n}," + ",".join(f"{v:.6f}" for v in m.opk()) + "\n" for n, _, ms in report for m in ms))
+    meas, ref = (os.path.join(directory, x) for x in ("measured.csv", "reference.csv"))
+    results, missing = ev.evaluate(ev.read_poses(meas, unique=False), ev.read_poses(ref, unique=True), meas)
+    with atomic_write(os.path.join(directory, "report.html")) as f:
+        f.write(ev.html_report(results, missing, meas, ref, 0.05, 0.01))
+    print(f"\nevaluate report of the rendered test poses (4 stations joint): {os.path.join(directory, 'report.html')}")
 
 
 if __name__ == "__main__":
