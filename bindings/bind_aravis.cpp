@@ -83,7 +83,7 @@ PHOTOPOSE_BINDING(aravis, 60) {
            py::kw_only(), py::arg("address"), py::arg("serial") = "", py::arg("interface_address") = "",
            py::arg("pixel_format") = "Mono8", py::arg("exposure_us") = py::none(), py::arg("gain") = py::none(),
            py::arg("frame_rate_hz") = py::none(), py::arg("roi") = std::vector<int>{}, py::arg("packet_size") = 0,
-           py::arg("trigger") = "software", py::arg("trigger_line") = "Line1", py::arg("trigger_edge") = "rising",
+           py::arg("trigger") = "software", py::arg("trigger_line") = "Line0", py::arg("trigger_edge") = "rising",
            py::arg("n_buffers") = 8, py::arg("reconnect_min_s") = 0.2, py::arg("reconnect_max_s") = 5.0)
       .def("open", &Camera::Open, py::call_guard<py::gil_scoped_release>())
       .def("close", &Camera::Close, py::call_guard<py::gil_scoped_release>())

@@ -145,3 +145,14 @@ def test_grab_cli_bad_input(tmp_path):
     assert r.returncode == 2 and "IPv4 address" in r.stderr
     r = run_cli("grab", "--driver", "files", "--address", "x", "--count", "0")
     assert r.returncode == 2 and "--count" in r.stderr
+
+
+def test_grab_cli_on_the_mock_renders_the_sample_field(tmp_path):
+    pytest.importorskip("photopose_mocks.render")
+    r = run_cli("grab", "--driver", "mock", "--address", "0,0,-1100,180,0,0", "--count", "2", "--out", tmp_path, "--json")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["ok"] == 2
+    assert read_image(data["frames"][0]["path"]).ndim == 2
+    r = run_cli("grab", "--driver", "mock", "--address", "1,2,3")
+    assert r.returncode == 2 and "pose x,y,z,omega,phi,kappa" in r.stderr

@@ -209,3 +209,17 @@ def test_two_cameras_each_opened_by_its_address(served, second_loopback_address)
             for _ in range(2):
                 assert which(left.grab(2.0).image, images) == 0
                 assert which(right.grab(2.0).image, images) == 1
+
+
+def test_hardware_line_trigger_waits_without_losing_the_link(served):
+    paths, _ = served
+    with MockGigECamera(paths):
+        with pytest.raises(ValueError, match="trigger_edge falling"):  # the mock's line has rising edges only
+            open_source("aravis", address=ADDRESS, trigger="line", trigger_edge="falling").open()
+        with pytest.raises(ValueError, match="trigger_line Line7"):
+            open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line7").open()
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
+        assert src.info()["trigger"] == "Line0"
+        frame = src.grab(0.5)  # no edge ever comes on the mock's line
+        assert frame.status == "timeout" and frame.image is None
+        assert src.stats()["connected"] and src.stats()["lost"] == 0

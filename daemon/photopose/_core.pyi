@@ -309,7 +309,7 @@ class AravisFrame:
 class AravisCamera:
     def __init__(self, *, address: str, serial: str = "", interface_address: str = "", pixel_format: str = "Mono8",
                  exposure_us: Optional[float] = None, gain: Optional[float] = None, frame_rate_hz: Optional[float] = None,
-                 roi: list[int] = ..., packet_size: int = 0, trigger: str = "software", trigger_line: str = "Line1",
+                 roi: list[int] = ..., packet_size: int = 0, trigger: str = "software", trigger_line: str = "Line0",
                  trigger_edge: str = "rising", n_buffers: int = 8, reconnect_min_s: float = 0.2,
                  reconnect_max_s: float = 5.0) -> None: ...
     def open(self) -> None: ...

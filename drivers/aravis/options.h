@@ -30,7 +30,7 @@ struct Options {
   Roi roi;
   int packet_size = 0;  // GVSP packet size in bytes, 0 keeps the camera's value
   TriggerMode trigger = TriggerMode::kSoftware;
-  std::string trigger_line = "Line1";  // for TriggerMode::kLine
+  std::string trigger_line = "Line0";  // for TriggerMode::kLine
   TriggerEdge trigger_edge = TriggerEdge::kRising;
   int n_buffers = 8;  // buffers in the stream's pool (frames held by the caller count)
   double reconnect_min_s = 0.2;  // first delay between reconnect attempts, doubled each time

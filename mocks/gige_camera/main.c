@@ -45,6 +45,10 @@ static void fill(ArvBuffer* buffer, void* data, guint32 exposure_time_us, guint3
     return;
   }
   guint8* out = (guint8*)arv_buffer_get_data(buffer, NULL);
+  if (im->bits == 8 && out_bytes == 1) { /* the common case, row by row */
+    for (guint32 y = 0; y < height; y++) memcpy(out + (size_t)y * width, im->data + (size_t)(y0 + y) * im->width + x0, width);
+    return;
+  }
   for (guint32 y = 0; y < height; y++) {
     for (guint32 x = 0; x < width; x++) {
       size_t src = (size_t)(y0 + y) * im->width + x0 + x, dst = (size_t)y * width + x;

@@ -37,7 +37,7 @@ class AravisSource(FrameSource):
         "roi": (_roi, None),  # x, y, width, height
         "packet_size": (int, 0),  # GVSP packet bytes; 0 keeps the camera's
         "trigger": (("software", "free_run", "line"), "software"),
-        "trigger_line": (str, "Line1"),
+        "trigger_line": (str, "Line0"),
         "trigger_edge": (("rising", "falling"), "rising"),
         "n_buffers": (int, 8),
         "reconnect_min_s": (_positive, 0.2),
