@@ -220,6 +220,22 @@ def test_hardware_line_trigger_waits_without_losing_the_link(served):
             open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line7").open()
     with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
         assert src.info()["trigger"] == "Line0"
-        frame = src.grab(0.5)  # no edge ever comes on the mock's line
+        import threading
+
+        ticks, done = [0], threading.Event()
+
+        def count():  # runs only if the grab below waits with the GIL released
+            while not done.is_set():
+                ticks[0] += 1
+                time.sleep(0.001)
+
+        counter = threading.Thread(target=count)
+        counter.start()
+        try:
+            frame = src.grab(0.5)  # no edge ever comes on the mock's line
+        finally:
+            done.set()
+            counter.join()
         assert frame.status == "timeout" and frame.image is None
+        assert ticks[0] > 50
         assert src.stats()["connected"] and src.stats()["lost"] == 0
