@@ -22,14 +22,14 @@ import numpy as np
 
 from photopose import Pose
 from photopose.daemon.measure import Outcome
-from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, Command, ErrorCode, Header, RegisterMap, Status, Values
+from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, Command, ErrorCode, Header, RegisterMap, Status
 from photopose.drivers.camera import CameraError
 from photopose.drivers.modbus import ModbusError
 
 log = logging.getLogger("photopose.daemon")
 
 _PLC_ERRORS = (ModbusError, OSError)
-HEARTBEAT_S = 0.1
+HEARTBEAT_S = 0.05  # well inside the 200 ms the PLC may rely on, even on a loaded PC
 
 
 @dataclass
@@ -43,13 +43,16 @@ class Settings:
     prior_max_mm: float = 50.0
     prior_max_deg: float = 5.0
     reconnect_max_s: float = 5.0
+    tracker_point: str = "CP1"
+    tracker_required: bool = False
+    tracker_timeout_s: float = 2.0
 
     @classmethod
     def from_config(cls, config) -> "Settings":
-        p, d = config.plc, config.daemon
+        p, d, t = config.plc, config.daemon, config.tracker
         return cls(RegisterMap(p["command_base"], p["result_base"], p["word_order"]), p["poll_ms"] / 1e3, d["mode"],
                    config.camera["timeout_ms"] / 1e3, d["measure_timeout_ms"] / 1e3, d["prior_max_age_s"],
-                   d["prior_max_mm"], d["prior_max_deg"], d["reconnect_max_s"])
+                   d["prior_max_mm"], d["prior_max_deg"], d["reconnect_max_s"], t["point"], t["required"], t["timeout_ms"] / 1e3)
 
 
 class Backoff:
@@ -69,8 +72,11 @@ class Daemon:
     `source` is a photopose.drivers.camera.FrameSource (opened by the daemon), `measurer` has
     measure(image, commanded, prior) -> Outcome; `diagnostics` (optional) has save(frame, outcome, info)."""
 
-    def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None):
+    def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None,
+                 tracker=None):
         self.s = settings
+        self.tracker = tracker  # photopose.drivers.tracker.TrackerSource, optional
+        self._tracker_tasks: set[asyncio.Task] = set()
         self.status_addr = status_addr
         self.status_port: int | None = None
         self.plc, self.source, self.measurer, self.diagnostics = plc, source, measurer, diagnostics
@@ -98,13 +104,18 @@ class Daemon:
         self._request_task: asyncio.Task | None = None
         self.stats = collections.Counter()
         self.latency_ms: collections.deque = collections.deque(maxlen=1000)
+        self.history: collections.deque = collections.deque(maxlen=1000)  # (ok, error, latency_ms, timing_ms) per answer
         self.last: dict = {}
         self.last_frame = None  # (image, detections) of the last measured frame, for the status page
         self.started = time.time()
 
     # -- the PLC's view ----------------------------------------------------------------
     def device_error(self) -> ErrorCode:
-        return self.camera_error
+        if self.camera_error:
+            return self.camera_error
+        if self.s.tracker_required and not (self.tracker is not None and self.tracker.connected):
+            return ErrorCode.TRACKER
+        return ErrorCode.NONE
 
     def _header(self) -> Header:
         err = self.device_error() or self.latched_error
@@ -154,21 +165,38 @@ class Daemon:
         self._lock = asyncio.Lock()
         server = None
         if self.status_addr is not None:
-            server = StatusServer(self, *self.status_addr)
-            self.status_port = await server.start()
+            try:
+                server = StatusServer(self, *self.status_addr)
+                self.status_port = await server.start()
+            except OSError as e:  # measuring matters more than the page
+                log.error("status page on %s:%d not available: %s", *self.status_addr, e)
+                server = None
         tasks = [asyncio.create_task(self._plc_loop(), name="plc"), asyncio.create_task(self._heartbeat_loop(), name="heartbeat")]
         self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
         if self.s.mode == "continuous":
             tasks.append(asyncio.create_task(self._stream_loop(), name="stream"))
+        if self.tracker is not None:
+            tasks.append(asyncio.create_task(self._tracker_loop(), name="tracker"))
         if ready is not None:
             ready.set()
         try:
             await stop.wait()
         finally:
-            for t in tasks + [self._camera_task, self._request_task]:
-                if t is not None:
-                    t.cancel()
-            await asyncio.gather(*(t for t in tasks + [self._camera_task, self._request_task] if t is not None), return_exceptions=True)
+            tasks.append(self._camera_task)
+            for t in tasks:
+                t.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            if self._request_task is not None:
+                # A request being answered is finished (or runs into its timeouts) first.
+                done, _ = await asyncio.wait([self._request_task], timeout=self.s.grab_timeout_s + self.s.measure_timeout_s + 2)
+                if not done:
+                    self._request_task.cancel()
+                    await asyncio.gather(self._request_task, return_exceptions=True)
+            for t in self._tracker_tasks:
+                t.cancel()
+            await asyncio.gather(*self._tracker_tasks, return_exceptions=True)
+            if self.tracker is not None:
+                await self.tracker.close()
             if server is not None:
                 await server.close()
             await self._shutdown()
@@ -176,9 +204,11 @@ class Daemon:
     async def _shutdown(self) -> None:
         if self.plc_up:
             try:  # tell the PLC we are gone: no READY, heartbeat stops
-                header = self._header()
-                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr,
-                                                      self.s.regmap.encode_header(Header(header.status & ~(Status.READY | Status.BUSY), header.ack_id, header.error, header.heartbeat))), 2.0)
+                if self._pending_values is not None:
+                    await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values), 2.0)
+                h = self._header()
+                header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
+                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr, self.s.regmap.encode_header(header)), 2.0)
             except (asyncio.TimeoutError, *_PLC_ERRORS):
                 pass
         loop = asyncio.get_running_loop()
@@ -254,15 +284,18 @@ class Daemon:
     async def _answer(self, request, seen_ns: int) -> None:
         if request.command == Command.RESET:
             self.latched_error = ErrorCode.NONE
-            if self.s.mode != "continuous":
-                self.ack_id = request.request_id
-                self.result_valid = False
+            if self.s.mode != "continuous":  # an answer like any other: NaN values, then the id
+                self._publish(Outcome(False), request.request_id)
             await self._sync()
             log.info("fault reset", extra={"event": "reset", "request_id": request.request_id})
             return
         self.busy, self.result_valid = True, False
         await self._sync()
+        tracked = None
         if request.command == Command.MEASURE:
+            if self.tracker is not None and self.tracker.connected and not self.device_error():
+                # measured while the frame is taken, judged after the answer: no latency added
+                tracked = asyncio.create_task(self.tracker.measure(self.s.tracker_point, timeout_s=self.s.tracker_timeout_s))
             outcome = await self._measure(request.commanded)
         else:
             outcome = Outcome.failed(ErrorCode.UNKNOWN_COMMAND, f"unknown command {request.command}")
@@ -271,6 +304,10 @@ class Daemon:
         written = await self._sync()
         latency_ms = (time.perf_counter_ns() - seen_ns) / 1e6
         self._record(outcome, request.request_id, latency_ms if written else None)
+        if tracked is not None:
+            task = asyncio.create_task(self._tracker_check(tracked, outcome, request.request_id))
+            self._tracker_tasks.add(task)
+            task.add_done_callback(self._tracker_tasks.discard)
 
     def _publish(self, outcome: Outcome, ack_id: int) -> None:
         """Sets the state of an answer; the next _sync writes its values, then its header."""
@@ -288,6 +325,7 @@ class Daemon:
         self.stats["ok" if outcome.ok else f"error_{int(outcome.error)}"] += 1
         if latency_ms is not None:
             self.latency_ms.append(latency_ms)
+        self.history.append((outcome.ok, int(outcome.error), latency_ms, outcome.timing_ms))
         self.last = {"request_id": ack_id, "ok": outcome.ok, "error": int(outcome.error), "reason": outcome.reason,
                      "pose": outcome.values.pose.tolist(), "correction": outcome.values.correction.tolist(),
                      "rms_px": outcome.values.rms_px, "n_points": outcome.values.n_points,
@@ -306,16 +344,17 @@ class Daemon:
         if time.monotonic() - t > self.s.prior_max_age_s:
             return None
         if commanded is not None and np.isfinite(commanded).all():
-            d = Pose.from_opk(*commanded).inverse() @ W_from_M
-            angle = np.degrees(np.arccos(np.clip((np.trace(d.R) - 1) / 2, -1, 1)))
-            if np.linalg.norm(d.t) > self.s.prior_max_mm or angle > self.s.prior_max_deg:
+            from photopose.pipeline import correction
+
+            d = correction(W_from_M, Pose.from_opk(*commanded), self.s.prior_max_mm, self.s.prior_max_deg)
+            if not d.in_tolerance:
                 return None
         return W_from_P
 
     async def _measure(self, commanded: np.ndarray | None) -> Outcome:
         """Trigger, grab, compute. Never raises: every failure is an Outcome with its code."""
-        if self.camera_error:
-            return Outcome.failed(self.camera_error, "camera not available")
+        if self.device_error():
+            return Outcome.failed(self.device_error(), "camera not available" if self.camera_error else "tracker not connected")
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
         try:
@@ -356,12 +395,15 @@ class Daemon:
         with the next sequence number in the acknowledged-id register."""
         seq = self.ack_id
         while True:
-            if self.camera_error or not self.plc_up:
+            if self.device_error() or not self.plc_up:
                 await asyncio.sleep(0.05)
                 continue
             t0 = time.perf_counter_ns()
             outcome = await self._measure(self.commanded)
             seq = (seq + 1) & 0xFFFF
+            if self.result_valid:  # result valid drops while the values change under it
+                self.result_valid = False
+                await self._sync()
             self._publish(outcome, seq)
             written = await self._sync()
             self._record(outcome, seq, (time.perf_counter_ns() - t0) / 1e6 if written else None)
@@ -392,6 +434,52 @@ class Daemon:
         log.info("camera open", extra={"event": "camera_open"})
         await self._sync()
 
+    # -- tracker ----------------------------------------------------------------------
+    async def _tracker_loop(self) -> None:
+        """Opens the tracker with back-off; the source then reconnects by itself, and this
+        loop tells the PLC when a required tracker comes and goes."""
+        from photopose.drivers.tracker import TrackerError
+
+        backoff = Backoff(0.2, self.s.reconnect_max_s)
+        while True:
+            try:
+                await self.tracker.open()
+                break
+            except (TrackerError, OSError) as e:
+                delay = backoff()
+                log.warning("tracker open failed (%s), retry in %.1f s", e, delay, extra={"event": "tracker_open_failed"})
+                await asyncio.sleep(delay)
+        was = None
+        while True:
+            now = self.tracker.connected
+            if now != was:
+                log.log(logging.INFO if now else logging.WARNING, "tracker %s", "connected" if now else "link lost",
+                        extra={"event": "tracker_connected" if now else "tracker_lost"})
+                if not now:
+                    self.stats["tracker_lost"] += 1
+                was = now
+                await self._sync()
+            await asyncio.sleep(HEARTBEAT_S)
+
+    async def _tracker_check(self, tracked: asyncio.Task, outcome: Outcome, request_id: int) -> None:
+        """The tracker's reflector at M's origin against the answer's position: an independent
+        check, logged and shown on the status page (the PLC's answer does not wait for it)."""
+        from photopose.drivers.tracker import TrackerError
+
+        try:
+            point = await tracked
+        except (TrackerError, asyncio.TimeoutError, TimeoutError) as e:
+            self.stats["tracker_errors"] += 1
+            log.warning("tracker check of %d failed: %s", request_id, e, extra={"event": "tracker_failed"})
+            return
+        entry = {"request_id": request_id, "point": point.name, "xyz": list(point.xyz), "sigma": list(point.sigma)}
+        if outcome.ok:
+            entry["diff_mm"] = float(np.linalg.norm(np.array(point.xyz) - outcome.W_from_M.t))
+        if self.last.get("request_id") == request_id:
+            self.last["tracker"] = entry
+        log.info("tracker check of %d: %s", request_id, f"{entry['diff_mm']:.4f} mm" if "diff_mm" in entry else "no pose",
+                 extra={"event": "tracker_check", **entry})
+
     # -- status -----------------------------------------------------------------------
     def snapshot(self) -> dict:
         h = self._header()
@@ -401,16 +489,17 @@ class Daemon:
                 "error": int(h.error), "error_name": ErrorCode(h.error).name.lower(), "ack_id": h.ack_id,
                 "heartbeat": h.heartbeat, "mode": self.s.mode, "plc_connected": self.plc_up,
                 "camera_ok": not self.camera_error, "uptime_s": time.time() - self.started,
-                "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": _json_clean(self.last),
+                "tracker_connected": None if self.tracker is None else self.tracker.connected,
+                "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": json_clean(self.last),
                 "status_port": self.status_port}
 
 
-def _json_clean(v):
+def json_clean(v):
     """NaN and infinities become null, numpy scalars plain numbers: the snapshot is strict JSON."""
     if isinstance(v, dict):
-        return {k: _json_clean(x) for k, x in v.items()}
+        return {k: json_clean(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
-        return [_json_clean(x) for x in v]
+        return [json_clean(x) for x in v]
     if isinstance(v, (float, np.floating)):
         return float(v) if np.isfinite(v) else None
     if isinstance(v, np.integer):
