@@ -209,3 +209,33 @@ def test_two_cameras_each_opened_by_its_address(served, second_loopback_address)
             for _ in range(2):
                 assert which(left.grab(2.0).image, images) == 0
                 assert which(right.grab(2.0).image, images) == 1
+
+
+def test_hardware_line_trigger_waits_without_losing_the_link(served):
+    paths, _ = served
+    with MockGigECamera(paths):
+        with pytest.raises(ValueError, match="trigger_edge falling"):  # the mock's line has rising edges only
+            open_source("aravis", address=ADDRESS, trigger="line", trigger_edge="falling").open()
+        with pytest.raises(ValueError, match="trigger_line Line7"):
+            open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line7").open()
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
+        assert src.info()["trigger"] == "Line0"
+        import threading
+
+        ticks, done = [0], threading.Event()
+
+        def count():  # runs only if the grab below waits with the GIL released
+            while not done.is_set():
+                ticks[0] += 1
+                time.sleep(0.001)
+
+        counter = threading.Thread(target=count)
+        counter.start()
+        try:
+            frame = src.grab(0.5)  # no edge ever comes on the mock's line
+        finally:
+            done.set()
+            counter.join()
+        assert frame.status == "timeout" and frame.image is None
+        assert ticks[0] > 50
+        assert src.stats()["connected"] and src.stats()["lost"] == 0
