@@ -242,3 +242,18 @@ def test_raised_target_hides_the_one_behind():
     assert back["occluded"] and not back["fully_visible"]
     assert front["fully_visible"] and not front["occluded"]
     assert r.image.max() <= round(255 * (0.5 + 0.047 + 0.01)) + 1  # overlapping patterns are not added up
+
+
+@pytest.mark.parametrize("model", ["opencv", "australis"])
+def test_numpy_camera_models_agree_with_the_core(model):
+    """Two independent implementations of SPEC §2 (this numpy one and the C++ core's)."""
+    import photopose
+
+    if not hasattr(photopose, "Camera"):
+        pytest.skip("photopose.Camera not built")
+    cam = CAM if model == "opencv" else {
+        "model": "australis", "width": 2448, "height": 2048, "c": 8.0, "xp": 0.02, "yp": -0.015, "K1": 2.0e-3,
+        "K2": -3.0e-5, "K3": 1.0e-7, "P1": 1.0e-4, "P2": -2.0e-4, "B1": 1.0e-3, "B2": -5.0e-4, "pixel_size_mm": 0.00345}
+    X = np.random.default_rng(0).uniform([-400, -300, 800], [400, 300, 1500], (200, 3))
+    core = np.asarray(photopose.Camera.from_dict(cam).project(X))
+    assert np.abs(CameraModel.from_dict(cam).project(X) - core).max() < 1e-9
