@@ -461,16 +461,18 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   const double half = bg + 0.5 * (peak - bg);
   // Half-maximum set (mask value 2) and its moments.
   double n = 0, sx = 0, sy = 0;
-  for (int y = 1; y < wh - 1; ++y)
-    for (int x = 1; x < ww - 1; ++x) {
-      std::uint8_t& m = blob_mask_[y * ww + x];
-      if (m && im(wx0 + x, wy0 + y) >= half) {
-        m = 2;
+  for (int k = 0; k < c.run_count; ++k) {  // over the component's runs, not its bounding box
+    const Run& r = runs_[order_[c.run_begin + k]];
+    const T* row = im.data + r.y * im.stride;
+    std::uint8_t* m = blob_mask_.data() + (r.y - wy0) * ww - wx0;
+    for (int x = r.x0; x <= r.x1; ++x)
+      if (row[x] >= half) {
+        m[x] = 2;
         n += 1;
-        sx += x;
-        sy += y;
+        sx += x - wx0;
+        sy += r.y - wy0;
       }
-    }
+  }
   const double r_min = options_.min_radius_px;
   if (n < kPi * r_min * r_min) {
     ++s.rejected_size;
@@ -481,8 +483,10 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   edge_x_.clear();
   edge_y_.clear();
   static const int kDx[4] = {1, -1, 0, 0}, kDy[4] = {0, 0, 1, -1};
-  for (int y = 1; y < wh - 1; ++y)
-    for (int x = 1; x < ww - 1; ++x) {
+  for (int k = 0; k < c.run_count; ++k) {
+    const Run& r = runs_[order_[c.run_begin + k]];
+    const int y = r.y - wy0;
+    for (int x = r.x0 - wx0; x <= r.x1 - wx0; ++x) {
       if (blob_mask_[y * ww + x] != 2) continue;
       const double ip = im(wx0 + x, wy0 + y);
       for (int d = 0; d < 4; ++d) {
@@ -494,6 +498,7 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
         edge_y_.push_back((y + t * kDy[d] - my) / scale);
       }
     }
+  }
   const int ne = static_cast<int>(edge_x_.size());
   if (ne < 8) {
     ++s.rejected_shape;
