@@ -126,6 +126,8 @@ def test_pose_refuses_and_bad_handeye(cell, tmp_path):
     write_image(tmp_path / "dark.png", np.zeros((2048, 2448), np.uint8))
     r = run_cli("pose", tmp_path / "dark.png", "--camera", d / "camera.json", "--field", d / "field.csv", "--handeye", tmp_path / "he.json", "--json")
     assert r.returncode == 1 and "too few targets" in r.stderr and "error code 1" in r.stderr
+    refused = json.loads(r.stdout)
+    assert refused["ok"] is False and refused["error_code"] == 1 and "too few targets" in refused["reason"]
     write_json(tmp_path / "bad.json", {"R": [[1, 0], [0, 1]], "t": [0, 0, 0]})
     r = run_cli("pose", d / "s3.png", "--camera", d / "camera.json", "--field", d / "field.csv", "--handeye", tmp_path / "bad.json")
     assert r.returncode == 2 and "bad.json" in r.stderr

@@ -46,6 +46,12 @@ def run(args) -> int:
     image = read_image(args.image)
     r = measure_end_pose(image, camera, field, M_from_P, bits=args.bits, max_rms_px=args.max_rms_px, min_targets=args.min_targets)
     if not r.ok:
+        if args.json:  # the PLC's error code is part of the answer, not only of the message
+            import sys
+
+            print(f"photopose pose: measurement failed: {args.image}: {r.reason} (error code {r.error_code})", file=sys.stderr)
+            emit(args, r.to_json(), "")
+            return 1
         raise MeasurementError(f"{args.image}: {r.reason} (error code {r.error_code})")
     data = r.to_json()
     lines = [f"{args.image}: W_from_M from {r.n_points} points, image RMS {r.rms_px:.3f} px",
