@@ -8,11 +8,6 @@
 
 namespace photopose {
 
-namespace {
-enum OpenCvIndex { kFx, kFy, kCx, kCy, kK1, kK2, kP1, kP2, kK3 };
-enum AustralisIndex { kC, kXp, kYp, kAK1, kAK2, kAK3, kAP1, kAP2, kB1, kB2, kPixelSize };
-}  // namespace
-
 const char* CameraModelName(CameraModel model) { return model == CameraModel::kOpenCv ? "opencv" : "australis"; }
 
 CameraModel CameraModelFromName(const std::string& name) {
@@ -71,42 +66,19 @@ bool Camera::Project(const Eigen::Vector3d& X, Eigen::Vector2d* px, Eigen::Matri
   return true;
 }
 
-bool Camera::PixelFromNormalized(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn,
-                                 IntrinsicsJacobian* d_intrinsics) const {
-  return model_ == CameraModel::kOpenCv ? OpenCvPixel(xn, px, d_xn, d_intrinsics)
-                                        : AustralisPixel(xn, px, d_xn, d_intrinsics);
-}
-
-bool Camera::OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn,
-                         IntrinsicsJacobian* d_in) const {
-  const double x = xn.x(), y = xn.y();
-  const double k1 = p_[kK1], k2 = p_[kK2], k3 = p_[kK3], p1 = p_[kP1], p2 = p_[kP2];
+void Camera::OpenCvIntrinsicsJacobian(double x, double y, double xd, double yd, IntrinsicsJacobian* d_in) const {
+  const double fx = p_[kFx], fy = p_[kFy];
   const double r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
-  const double a = 1 + k1 * r2 + k2 * r4 + k3 * r6;
-  const double xd = a * x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
-  const double yd = a * y + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
-  *px = Eigen::Vector2d(p_[kFx] * xd + p_[kCx], p_[kFy] * yd + p_[kCy]);
-  if (d_xn) {
-    const double da = k1 + 2 * k2 * r2 + 3 * k3 * r4;  // ∂a/∂r²
-    const double dxx = a + 2 * x * x * da + 2 * p1 * y + 6 * p2 * x;
-    const double dxy = 2 * x * y * da + 2 * p1 * x + 2 * p2 * y;
-    const double dyy = a + 2 * y * y * da + 6 * p1 * y + 2 * p2 * x;
-    *d_xn << p_[kFx] * dxx, p_[kFx] * dxy, p_[kFy] * dxy, p_[kFy] * dyy;
-  }
-  if (d_in) {
-    const double fx = p_[kFx], fy = p_[kFy];
-    d_in->setZero(2, 9);
-    d_in->col(kFx) << xd, 0;
-    d_in->col(kFy) << 0, yd;
-    d_in->col(kCx) << 1, 0;
-    d_in->col(kCy) << 0, 1;
-    d_in->col(kK1) << fx * x * r2, fy * y * r2;
-    d_in->col(kK2) << fx * x * r4, fy * y * r4;
-    d_in->col(kK3) << fx * x * r6, fy * y * r6;
-    d_in->col(kP1) << fx * 2 * x * y, fy * (r2 + 2 * y * y);
-    d_in->col(kP2) << fx * (r2 + 2 * x * x), fy * 2 * x * y;
-  }
-  return true;
+  d_in->setZero(2, 9);
+  d_in->col(kFx) << xd, 0;
+  d_in->col(kFy) << 0, yd;
+  d_in->col(kCx) << 1, 0;
+  d_in->col(kCy) << 0, 1;
+  d_in->col(kK1) << fx * x * r2, fy * y * r2;
+  d_in->col(kK2) << fx * x * r4, fy * y * r4;
+  d_in->col(kK3) << fx * x * r6, fy * y * r6;
+  d_in->col(kP1) << fx * 2 * x * y, fy * (r2 + 2 * y * y);
+  d_in->col(kP2) << fx * (r2 + 2 * x * x), fy * 2 * x * y;
 }
 
 Eigen::Vector2d Camera::AustralisCorrection(const Eigen::Vector2d& m, Eigen::Matrix2d* d_m) const {
@@ -185,23 +157,25 @@ bool Camera::NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn)
     *xn = Eigen::Vector2d(ideal.x() / c, -ideal.y() / c);
     return xn->allFinite();
   }
-  // Newton on D(x) = x_d in normalised distorted coordinates.
+  // Newton on D(x) = x_d in normalised distorted coordinates, to |D(x) − x_d| < 1e-14.
   const Eigen::Vector2d xd((px.x() - p_[kCx]) / p_[kFx], (px.y() - p_[kCy]) / p_[kFy]);
-  const Eigen::Matrix2d f_inv = Eigen::Vector2d(1 / p_[kFx], 1 / p_[kFy]).asDiagonal();
+  const Eigen::Vector2d f_inv(1 / p_[kFx], 1 / p_[kFy]);
   Eigen::Vector2d x = xd;
   for (int it = 0; it < 30; ++it) {
     Eigen::Vector2d p;
     Eigen::Matrix2d d;
     OpenCvPixel(x, &p, &d, nullptr);
-    const Eigen::Matrix2d dn = f_inv * d;
-    if (!(dn.determinant() > 0)) return false;
-    const Eigen::Vector2d step = dn.inverse() * (f_inv * (p - px));
-    x -= step;
-    if (!x.allFinite()) return false;
-    if (step.norm() < 1e-14 * (1 + x.norm())) {
+    const Eigen::Vector2d F = f_inv.cwiseProduct(p - px);
+    const Eigen::Matrix2d dn = f_inv.asDiagonal() * d;
+    const double det = dn.determinant();
+    if (!(det > 0)) return false;  // the distortion folds here: no unique ray
+    if (F.norm() < 1e-14 * (1 + x.norm())) {
       *xn = x;
       return true;
     }
+    // x ← x − dn⁻¹ F with the 2×2 inverse written out.
+    x -= Eigen::Vector2d(dn(1, 1) * F.x() - dn(0, 1) * F.y(), -dn(1, 0) * F.x() + dn(0, 0) * F.y()) / det;
+    if (!x.allFinite()) return false;
   }
   return false;
 }
@@ -214,17 +188,17 @@ void CameraConversionOptions::Check() const {
   PHOTOPOSE_CHECK(max_iterations > 0, "max_iterations must be > 0");
 }
 
+// The target model's parameters that reproduce the source's pinhole part exactly.
 namespace {
 
-// The target model's parameters that reproduce the source's pinhole part exactly.
 std::vector<double> PinholeStart(const Camera& src, CameraModel to, double pixel_size_mm) {
   const double half_w = 0.5 * (src.width() - 1), half_h = 0.5 * (src.height() - 1);
   if (to == CameraModel::kAustralis) {
-    const double fx = src.param(kFx), fy = src.param(kFy), s = pixel_size_mm;
-    return {fy * s, (src.param(kCx) - half_w) * s, -(src.param(kCy) - half_h) * s, 0, 0, 0, 0, 0, fy / fx - 1, 0, s};
+    const double fx = src.param(Camera::kFx), fy = src.param(Camera::kFy), s = pixel_size_mm;
+    return {fy * s, (src.param(Camera::kCx) - half_w) * s, -(src.param(Camera::kCy) - half_h) * s, 0, 0, 0, 0, 0, fy / fx - 1, 0, s};
   }
-  const double c = src.param(kC), s = src.param(kPixelSize), B1 = src.param(kB1);
-  return {c / ((1 + B1) * s), c / s, src.param(kXp) / s + half_w, -src.param(kYp) / s + half_h, 0, 0, 0, 0, 0};
+  const double c = src.param(Camera::kC), s = src.param(Camera::kPixelSize), B1 = src.param(Camera::kB1);
+  return {c / ((1 + B1) * s), c / s, src.param(Camera::kXp) / s + half_w, -src.param(Camera::kYp) / s + half_h, 0, 0, 0, 0, 0};
 }
 
 }  // namespace

@@ -39,6 +39,10 @@ class Camera {
   using Params = std::array<double, kMaxParams>;
   using IntrinsicsJacobian = Eigen::Matrix<double, 2, Eigen::Dynamic, 0, 2, kMaxParams>;
 
+  // Parameter indices (the order of ParameterNames).
+  enum OpenCvIndex { kFx, kFy, kCx, kCy, kK1, kK2, kP1, kP2, kK3 };
+  enum AustralisIndex { kC, kXp, kYp, kAK1, kAK2, kAK3, kAP1, kAP2, kB1, kB2, kPixelSize };
+
   Camera() = default;
   // params in the order of ParameterNames(model); throws std::invalid_argument (Check()).
   Camera(CameraModel model, int width, int height, const std::vector<double>& params);
@@ -67,9 +71,12 @@ class Camera {
   bool Project(const Eigen::Vector3d& point_P, Eigen::Vector2d* px, Eigen::Matrix<double, 2, 3>* d_point = nullptr,
                IntrinsicsJacobian* d_intrinsics = nullptr) const;
 
-  // The same from normalised coordinates (X/Z, Y/Z) of P.
+  // The same from normalised coordinates (X/Z, Y/Z) of P (inline: the resection's inner loop).
   bool PixelFromNormalized(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn = nullptr,
-                           IntrinsicsJacobian* d_intrinsics = nullptr) const;
+                           IntrinsicsJacobian* d_intrinsics = nullptr) const {
+    return model_ == CameraModel::kOpenCv ? OpenCvPixel(xn, px, d_xn, d_intrinsics)
+                                          : AustralisPixel(xn, px, d_xn, d_intrinsics);
+  }
 
   // Undistortion: normalised coordinates of the ray through a pixel. opencv iterates Newton's
   // method to 1e-14 (normalised units) and returns false if that is not reached in 30 steps
@@ -77,7 +84,26 @@ class Camera {
   bool NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn) const;
 
  private:
-  bool OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const;
+
+  bool OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const {
+    const double x = xn.x(), y = xn.y();
+    const double k1 = p_[kK1], k2 = p_[kK2], k3 = p_[kK3], p1 = p_[kP1], p2 = p_[kP2];
+    const double r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
+    const double a = 1 + k1 * r2 + k2 * r4 + k3 * r6;
+    const double xd = a * x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x);
+    const double yd = a * y + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y;
+    *px = Eigen::Vector2d(p_[kFx] * xd + p_[kCx], p_[kFy] * yd + p_[kCy]);
+    if (d_xn) {
+      const double da = k1 + 2 * k2 * r2 + 3 * k3 * r4;  // ∂a/∂r²
+      const double dxx = a + 2 * x * x * da + 2 * p1 * y + 6 * p2 * x;
+      const double dxy = 2 * x * y * da + 2 * p1 * x + 2 * p2 * y;
+      const double dyy = a + 2 * y * y * da + 6 * p1 * y + 2 * p2 * x;
+      *d_xn << p_[kFx] * dxx, p_[kFx] * dxy, p_[kFy] * dxy, p_[kFy] * dyy;
+    }
+    if (d_in) OpenCvIntrinsicsJacobian(x, y, xd, yd, d_in);
+    return true;
+  }
+  void OpenCvIntrinsicsJacobian(double x, double y, double xd, double yd, IntrinsicsJacobian* d_in) const;
   bool AustralisPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const;
   // Australis corrections Δ at measured (x̄, ȳ) and their 2×2 Jacobian w.r.t. (x̄, ȳ).
   Eigen::Vector2d AustralisCorrection(const Eigen::Vector2d& m, Eigen::Matrix2d* d_m) const;

@@ -38,27 +38,31 @@ namespace {
 using Matrix26 = Eigen::Matrix<double, 2, 6>;
 using Normalized = Eigen::Matrix<double, Eigen::Dynamic, 2>;
 
-Eigen::Matrix3d Skew(const Eigen::Vector3d& v) {
-  Eigen::Matrix3d s;
-  s << 0, -v.z(), v.y(), v.z(), 0, -v.x(), -v.y(), v.x(), 0;
-  return s;
-}
-
 // Σ|r|² of the collinearity residuals at W_from_P = (R, C), with the normal equations when
 // asked. False if a point is not in front of the camera (or does not project).
 bool Evaluate(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Eigen::Matrix3d& R,
               const Eigen::Vector3d& C, double* cost, Matrix6d* JtJ, Vector6d* Jtr) {
   double sum = 0;
-  if (JtJ) JtJ->setZero(), Jtr->setZero();
+  // Upper triangle of JᵀJ accumulated by hand: this loop is most of the resection's time.
+  double h[6][6] = {}, g[6] = {};
   Eigen::Vector2d p;
   Matrix26 J;
   for (Eigen::Index i = 0; i < world.rows(); ++i) {
     if (!ProjectWorldPoint(camera, world.row(i).transpose(), R, C, &p, JtJ ? &J : nullptr)) return false;
-    const Eigen::Vector2d r = p - image_px.row(i).transpose();
-    sum += r.squaredNorm();
+    const double r0 = p.x() - image_px(i, 0), r1 = p.y() - image_px(i, 1);
+    sum += r0 * r0 + r1 * r1;
     if (JtJ) {
-      JtJ->noalias() += J.transpose() * J;
-      Jtr->noalias() += J.transpose() * r;
+      for (int a = 0; a < 6; ++a) {
+        const double j0 = J(0, a), j1 = J(1, a);
+        for (int b = a; b < 6; ++b) h[a][b] += j0 * J(0, b) + j1 * J(1, b);
+        g[a] += j0 * r0 + j1 * r1;
+      }
+    }
+  }
+  if (JtJ) {
+    for (int a = 0; a < 6; ++a) {
+      (*Jtr)[a] = g[a];
+      for (int b = a; b < 6; ++b) (*JtJ)(a, b) = (*JtJ)(b, a) = h[a][b];
     }
   }
   *cost = sum;
@@ -73,7 +77,8 @@ M Rows(const M& m, const std::vector<int>& idx) {
   return out;
 }
 
-// Homography H (3×3) with q ~ H·[p; 1] from ≥ 4 point pairs, normalised DLT.
+// Homography H (3×3) with q ~ H·[p; 1] from ≥ 4 point pairs: normalised DLT with h₂₂ = 1 (safe
+// after normalisation, where the plane's centroid maps to a finite image point).
 bool Homography(const Eigen::Matrix<double, Eigen::Dynamic, 2>& p, const Normalized& q, Eigen::Matrix3d* H) {
   const Eigen::Index n = p.rows();
   auto normalizer = [](const Eigen::Matrix<double, Eigen::Dynamic, 2>& x) {
@@ -87,22 +92,24 @@ bool Homography(const Eigen::Matrix<double, Eigen::Dynamic, 2>& p, const Normali
     return T;
   };
   const Eigen::Matrix3d Tp = normalizer(p), Tq = normalizer(q);
-  Eigen::Matrix<double, 9, 9> AtA = Eigen::Matrix<double, 9, 9>::Zero();
+  Eigen::Matrix<double, 8, 8> AtA = Eigen::Matrix<double, 8, 8>::Zero();
+  Eigen::Matrix<double, 8, 1> Atb = Eigen::Matrix<double, 8, 1>::Zero();
   for (Eigen::Index i = 0; i < n; ++i) {
-    const Eigen::Vector3d a = Tp * Eigen::Vector3d(p(i, 0), p(i, 1), 1);
-    const Eigen::Vector3d b = Tq * Eigen::Vector3d(q(i, 0), q(i, 1), 1);
-    Eigen::Matrix<double, 9, 1> r1, r2;
-    r1 << a, Eigen::Vector3d::Zero(), -b.x() * a;
-    r2 << Eigen::Vector3d::Zero(), a, -b.y() * a;
-    AtA.noalias() += r1 * r1.transpose() + r2 * r2.transpose();
+    const Eigen::Vector2d a = (Tp * Eigen::Vector3d(p(i, 0), p(i, 1), 1)).head<2>();
+    const Eigen::Vector2d b = (Tq * Eigen::Vector3d(q(i, 0), q(i, 1), 1)).head<2>();
+    // u = (h0 a + h1 b + h2) / (h6 a + h7 b + 1), likewise v: linear in h.
+    Eigen::Matrix<double, 8, 1> r1, r2;
+    r1 << a.x(), a.y(), 1, 0, 0, 0, -b.x() * a.x(), -b.x() * a.y();
+    r2 << 0, 0, 0, a.x(), a.y(), 1, -b.y() * a.x(), -b.y() * a.y();
+    AtA.selfadjointView<Eigen::Lower>().rankUpdate(r1);
+    AtA.selfadjointView<Eigen::Lower>().rankUpdate(r2);
+    Atb += r1 * b.x() + r2 * b.y();
   }
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 9, 9>> eig(AtA);
-  if (eig.info() != Eigen::Success) return false;
-  // A unique null vector: the second smallest eigenvalue must stand clear of the smallest.
-  if (!(eig.eigenvalues()[1] > 1e-10 * eig.eigenvalues()[8])) return false;
-  const Eigen::Matrix<double, 9, 1> h = eig.eigenvectors().col(0);
+  const Eigen::LDLT<Eigen::Matrix<double, 8, 8>, Eigen::Lower> ldlt(AtA);
+  if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff())) return false;
+  const Eigen::Matrix<double, 8, 1> h = ldlt.solve(Atb);
   Eigen::Matrix3d Hn;
-  Hn << h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8];
+  Hn << h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], 1;
   *H = Tq.inverse() * Hn * Tp;
   return H->allFinite();
 }
@@ -248,13 +255,22 @@ struct Correspondences {
 bool ProjectWorldPoint(const Camera& camera, const Eigen::Vector3d& X_W, const Eigen::Matrix3d& R, const Eigen::Vector3d& C,
                        Eigen::Vector2d* px, Eigen::Matrix<double, 2, 6>* d_pose) {
   const Eigen::Vector3d d = X_W - C;
-  Eigen::Matrix<double, 2, 3> dp;
-  if (!camera.Project(R.transpose() * d, px, d_pose ? &dp : nullptr)) return false;
+  const Eigen::Vector3d X = R.transpose() * d;
+  if (!(X.z() > 0)) return false;
+  const double iz = 1.0 / X.z();
+  const Eigen::Vector2d xn(X.x() * iz, X.y() * iz);
+  Eigen::Matrix2d d_xn;
+  if (!camera.PixelFromNormalized(xn, px, d_pose ? &d_xn : nullptr)) return false;
   if (d_pose) {
-    // X_P = Rᵀ(X_W − C):  ∂X_P/∂C = −Rᵀ,  ∂X_P/∂δθ = Rᵀ[d]×.
-    const Eigen::Matrix<double, 2, 3> G = dp * R.transpose();
+    // X_P = Rᵀ(X_W − C), xn = (X/Z, Y/Z):  ∂xn/∂C = −[1 0 −x; 0 1 −y]·Rᵀ/Z, and with
+    // R ← exp(δθ)·R, ∂X_P/∂δθ = Rᵀ[d]×, so each row g of G = ∂px/∂X_W gives g·[d]× = (g × d)ᵀ.
+    Eigen::Matrix<double, 2, 3> A;
+    A.row(0) = iz * (R.col(0) - xn.x() * R.col(2)).transpose();
+    A.row(1) = iz * (R.col(1) - xn.y() * R.col(2)).transpose();
+    const Eigen::Matrix<double, 2, 3> G = d_xn * A;
     d_pose->leftCols<3>() = -G;
-    d_pose->rightCols<3>() = G * Skew(d);
+    d_pose->block<1, 3>(0, 3) = G.row(0).cross(d.transpose());
+    d_pose->block<1, 3>(1, 3) = G.row(1).cross(d.transpose());
   }
   return true;
 }
@@ -275,32 +291,32 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
   }
   double lambda = 1e-4;
   const double scale = std::max(1.0, (world.colwise().mean().transpose() - C).norm());
-  for (int it = 0; it < max_iterations && !out.converged; ++it) {
-    out.iterations = it + 1;
-    bool accepted = false;
-    while (!accepted) {
-      Matrix6d A = JtJ;
-      A.diagonal() += lambda * JtJ.diagonal().cwiseMax(1e-12);
-      const Vector6d step = -A.ldlt().solve(Jtr);
-      if (!step.allFinite()) break;
-      const Eigen::Vector3d C_try = C + step.head<3>();
-      const Eigen::Matrix3d R_try = RotationFromRotationVector(step.tail<3>()) * R;
-      double cost_try;
-      Matrix6d JtJ_try;
-      Vector6d Jtr_try;
-      if (Evaluate(camera, world, image_px, R_try, C_try, &cost_try, &JtJ_try, &Jtr_try) && cost_try <= cost) {
-        const bool small_step = step.head<3>().norm() < 1e-10 * scale && step.tail<3>().norm() < 1e-12;
-        const bool small_gain = cost - cost_try <= 1e-14 * cost;
-        R = R_try, C = C_try, cost = cost_try, JtJ = JtJ_try, Jtr = Jtr_try;
-        lambda = std::max(lambda / 10, 1e-12);
-        accepted = true;
-        out.converged = small_step || small_gain || cost < 1e-30;
-      } else {
-        lambda *= 10;
-        if (lambda > 1e12) break;
-      }
+  while (out.iterations < max_iterations) {
+    Matrix6d A = JtJ;
+    A.diagonal() += lambda * JtJ.diagonal().cwiseMax(1e-12);
+    const Vector6d step = -A.ldlt().solve(Jtr);
+    if (!step.allFinite()) break;
+    // A (nearly undamped) step of 1e-9 of the distance (1 nm at 1 m) and 1e-9 rad is far below
+    // any σ: converged here, without spending an evaluation on it.
+    if (lambda < 1e-2 && step.head<3>().norm() < 1e-9 * scale && step.tail<3>().norm() < 1e-9) {
+      out.converged = true;
+      break;
     }
-    if (!accepted) {
+    const Eigen::Vector3d C_try = C + step.head<3>();
+    const Eigen::Matrix3d R_try = RotationFromRotationVector(step.tail<3>()) * R;
+    double cost_try;
+    Matrix6d JtJ_try;
+    Vector6d Jtr_try;
+    if (Evaluate(camera, world, image_px, R_try, C_try, &cost_try, &JtJ_try, &Jtr_try) && cost_try <= cost) {
+      const bool small_gain = cost - cost_try <= 1e-14 * cost;
+      R = R_try, C = C_try, cost = cost_try, JtJ = JtJ_try, Jtr = Jtr_try;
+      lambda = std::max(lambda / 10, 1e-12);
+      ++out.iterations;
+      if (small_gain || cost < 1e-30) {
+        out.converged = true;
+        break;
+      }
+    } else if ((lambda *= 10) > 1e12) {
       // No decrease possible from here: a minimum to numerical precision if the gradient vanishes.
       out.converged = Jtr.norm() <= 1e-9 * std::max(1.0, std::sqrt(cost)) * std::sqrt(JtJ.diagonal().maxCoeff());
       break;
@@ -515,26 +531,49 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   const PlaneFrame plane = FitPlane(solver.world);
   solver.planar_minimal = plane.spread[2] < 0.1 * plane.spread[0];
 
-  // A first pose and its inliers: from the prior if it leads to a consistent solution,
-  // otherwise by RANSAC.
-  std::vector<int> inliers;
+  // A first pose and its inliers: from the prior if it leads to a consistent solution; else
+  // directly from all matches (IPPE or DLT, refined) if every match agrees; else by RANSAC.
+  // Other local minima found on the way are kept for the ambiguity check below.
+  std::vector<int> inliers, all(sum.n_id_matches);
+  for (int k = 0; k < sum.n_id_matches; ++k) all[k] = k;
   RefineResult refined;
+  std::vector<RefineResult> other_minima;  // refined on all ID matches (direct start)
   auto consistent = [&](const RefineResult& r, const std::vector<int>& in) {
     return r.in_front && r.converged && static_cast<int>(in.size()) >= opt.min_points &&
            in.size() >= opt.min_inlier_fraction * sum.n_id_matches;
   };
-  bool have = false;
+  bool have = false, direct = false;
   if (prior) {
-    inliers.resize(sum.n_id_matches);
-    for (int k = 0; k < sum.n_id_matches; ++k) inliers[k] = k;
+    inliers = all;
     refined = solver.Consolidate(*prior, &inliers, &sum.lm_iterations);
     have = consistent(refined, inliers);
     if (have) sum.init = "prior";
   }
+  for (Eigen::Index k = 0; k < solver.xn.rows() && !have; ++k)
+    if (!solver.xn.row(k).allFinite()) solver.xn.row(k).setZero();  // such points fail scoring anyway
+  if (!have) {
+    struct Minimum {
+      RefineResult r;
+      const char* from;
+    };
+    std::vector<Minimum> minima;
+    auto refine_from = [&](const Pose& start, const char* from) {
+      RefineResult r = RefinePose(camera, solver.world, solver.px, start, opt.max_iterations);
+      sum.lm_iterations += r.iterations;
+      if (r.in_front && r.converged) minima.push_back({r, from});
+    };
+    Pose dlt;
+    if (!solver.planar_minimal && DltPose(solver.world, solver.xn, &dlt)) refine_from(dlt, "dlt");
+    for (const Pose& start : PlanarPoses(solver.world, solver.xn)) refine_from(start, "ippe");
+    std::sort(minima.begin(), minima.end(), [](const Minimum& a, const Minimum& b) { return a.r.cost < b.r.cost; });
+    std::vector<int> agree;
+    if (!minima.empty() && (solver.Score(minima[0].r.world_from_camera, &agree), agree.size() == all.size())) {
+      have = direct = true, refined = minima[0].r, inliers = all, sum.init = minima[0].from;
+      for (size_t k = 1; k < minima.size(); ++k) other_minima.push_back(minima[k].r);
+    }
+  }
   if (!have) {
     Pose start;
-    for (Eigen::Index k = 0; k < solver.xn.rows(); ++k)
-      if (!solver.xn.row(k).allFinite()) solver.xn.row(k).setZero();  // such points fail scoring anyway
     if (!solver.Ransac(&start, &inliers, &sum.ransac_iterations))
       return refuse("no initial pose: no sample of the matched targets gives a pose in front of the camera");
     refined = solver.Consolidate(start, &inliers, &sum.lm_iterations);
@@ -644,29 +683,36 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
     res.sigma = res.covariance.diagonal().cwiseMax(0).cwiseSqrt();
   }
 
-  // A second minimum: both planar solutions from all used points, refined; a distinct one
-  // that fits nearly as well means the data cannot tell the mirror poses apart.
+  // A second minimum: other local minima, or both planar (IPPE) solutions from the used points,
+  // refined on the used points; a distinct one that fits nearly as well means the data cannot
+  // tell the (mirror) poses apart. The IPPE start nearest the solution (< 2°) is its own
+  // basin and is skipped.
   {
-    const RefineResult* best = &refined;
-    std::vector<RefineResult> alts;
-    Normalized q = Rows(solver.xn, inliers);
-    if (q.allFinite()) {
-      for (const Pose& start : PlanarPoses(w, q)) {
-        RefineResult a = RefinePose(camera, w, p, start, opt.max_iterations);
-        if (a.in_front && std::isfinite(a.cost)) alts.push_back(a);
-      }
+    // Minima of the direct start are still minima for the used points if those did not change.
+    std::vector<RefineResult> alternatives;
+    std::vector<Pose> starts;
+    for (const RefineResult& m : other_minima) {
+      if (sum.n_plain_matches == 0 && n == sum.n_id_matches) alternatives.push_back(m);
+      else starts.push_back(m.world_from_camera);
     }
+    if (!direct) {
+      const Normalized q = Rows(solver.xn, inliers);
+      std::vector<Pose> ippe = q.allFinite() ? PlanarPoses(w, q) : std::vector<Pose>();
+      auto angle_to_best = [&](const Pose& a) { return RotationAngle(a.R, refined.world_from_camera.R); };
+      std::sort(ippe.begin(), ippe.end(), [&](const Pose& a, const Pose& b) { return angle_to_best(a) < angle_to_best(b); });
+      if (!ippe.empty() && angle_to_best(ippe[0]) < RadFromDeg(2)) ippe.erase(ippe.begin());
+      starts.insert(starts.end(), ippe.begin(), ippe.end());
+    }
+    for (const Pose& start : starts) alternatives.push_back(RefinePose(camera, w, p, start, opt.max_iterations));
     const double dist = std::max(1.0, (w.colwise().mean().transpose() - refined.world_from_camera.t).norm());
-    auto distinct = [&](const RefineResult& a, const RefineResult& b) {
-      return (a.world_from_camera.t - b.world_from_camera.t).norm() > 1e-5 * dist ||
-             RotationAngle(a.world_from_camera.R, b.world_from_camera.R) > 1e-5;
-    };
-    for (const RefineResult& a : alts) {
-      if (!distinct(a, *best)) continue;
+    for (const RefineResult& a : alternatives) {
+      const bool distinct = (a.world_from_camera.t - refined.world_from_camera.t).norm() > 1e-5 * dist ||
+                            RotationAngle(a.world_from_camera.R, refined.world_from_camera.R) > 1e-5;
+      if (!a.in_front || !std::isfinite(a.cost) || !distinct) continue;
       const double rms = std::sqrt(a.cost / n);
       if (sum.second_minimum_rms_px == 0 || rms < sum.second_minimum_rms_px) sum.second_minimum_rms_px = rms;
-      if (a.cost < best->cost) {
-        // RANSAC's minimum is not the global one: refuse rather than pick silently.
+      if (a.cost < refined.cost) {
+        // The minimum found is not the global one: refuse rather than pick silently.
         return refuse(internal::Concat("ambiguous pose: a different solution fits better (rms ", rms, " px vs ",
                                        res.rms_px, " px)"));
       }

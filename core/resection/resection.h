@@ -45,7 +45,7 @@ struct ResectionOptions {
 };
 
 struct ResectionSummary {
-  std::string init;               // "prior", "ransac", or "" when no pose was formed
+  std::string init;               // "prior", "ippe" or "dlt" (from all matches), "ransac"; "" if none
   int n_id_matches = 0;           // detections whose code ID is in the field
   int n_plain_matches = 0;        // plain dots added by projection
   int n_unknown_ids = 0;          // decoded IDs not in the field

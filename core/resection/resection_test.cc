@@ -157,7 +157,7 @@ TEST(Resection, PriorIsUsedAndBadPriorFallsBack) {
   Pose behind(s.W_from_P.R * RotationFromOpk(kPi, 0, 0), s.W_from_P.t);
   r = Resect(s.ids, s.px, TestCamera(), s.field_ids, s.field, behind);
   ASSERT_TRUE(r.ok) << r.reason;
-  EXPECT_EQ(r.summary.init, "ransac");
+  EXPECT_NE(r.summary.init, "prior");
   ExpectPoseNear(r.world_from_camera, s.W_from_P, 0.1, 0.01);
 }
 
