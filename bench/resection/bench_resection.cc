@@ -94,7 +94,7 @@ int main() {
     int failures = 0;
   };
   Row refine{"photopose RefinePose (LM, 60 pts, start 2 mm / 0.1 deg off)", {}};
-  Row whole{"photopose Resect, no prior (match, RANSAC, LM, gates)", {}};
+  Row whole{"photopose Resect, no prior (match, init, LM, gates, mirror)", {}};
   Row with_prior{"photopose Resect, prior 2 mm / 0.1 deg off", {}};
   Row cv_iter{"cv::solvePnP SOLVEPNP_ITERATIVE (no guess)", {}};
   Row cv_guess{"cv::solvePnP SOLVEPNP_ITERATIVE (guess 2 mm / 0.1 deg off)", {}};
