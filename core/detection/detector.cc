@@ -79,9 +79,12 @@ inline float Sample(const ImageView<T>& im, double x, double y) {
 // increasing φ is counter-clockwise as seen on the target's face (SPEC.md §3).
 struct Affine {
   double cx, cy, m00, m01, m10, m11;
+  double i00, i01, i10, i11;  // inverse of A
   Affine(const Target& t) : cx(t.x), cy(t.y) {
     const double c = std::cos(t.angle_rad), s = std::sin(t.angle_rad);
     m00 = c * t.a; m01 = -s * t.b; m10 = s * t.a; m11 = c * t.b;
+    const double det = m00 * m11 - m01 * m10;
+    i00 = m11 / det; i01 = -m01 / det; i10 = -m10 / det; i11 = m00 / det;
   }
   void Map(double rho, double cphi, double sphi, double* x, double* y) const {
     const double u = rho * cphi, v = -rho * sphi;
@@ -89,11 +92,12 @@ struct Affine {
     *y = cy + m10 * u + m11 * v;
   }
   // Normalised radius of an image point (1 on the ellipse).
-  double Rho(double x, double y) const {
-    const double dx = x - cx, dy = y - cy, det = m00 * m11 - m01 * m10;
-    const double u = (m11 * dx - m01 * dy) / det, v = (-m10 * dx + m00 * dy) / det;
-    return std::sqrt(u * u + v * v);
+  double Rho2(double x, double y) const {
+    const double dx = x - cx, dy = y - cy;
+    const double u = i00 * dx + i01 * dy, v = i10 * dx + i11 * dy;
+    return u * u + v * v;
   }
+  double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
 };
 
 float Percentile(float* begin, float* end, double q) {
@@ -105,7 +109,14 @@ float Percentile(float* begin, float* end, double q) {
 
 }  // namespace
 
-Detector::Detector(const DetectionOptions& options) : options_(options) { options_.Check(); }
+Detector::Detector(const DetectionOptions& options) : options_(options) {
+  options_.Check();
+  const int NA = 8 * options_.bits;  // 8 samples per sector, at the sample centres
+  for (int j = 0; j < NA; ++j) {
+    cos_.push_back(std::cos(2 * kPi * (j + 0.5) / NA));
+    sin_.push_back(std::sin(2 * kPi * (j + 0.5) / NA));
+  }
+}
 
 const DetectionResult& Detector::Detect(const ImageView<std::uint8_t>& image) { return Process(image); }
 const DetectionResult& Detector::Detect(const ImageView<std::uint16_t>& image) { return Process(image); }
@@ -116,6 +127,11 @@ DetectionResult DetectTargets(const ImageView<std::uint8_t>& image, const Detect
 DetectionResult DetectTargets(const ImageView<std::uint16_t>& image, const DetectionOptions& options) {
   return Detector(options).Detect(image);
 }
+
+template <>
+std::vector<std::uint8_t>& Detector::ThresholdRow<std::uint8_t>() { return thr_row8_; }
+template <>
+std::vector<std::uint16_t>& Detector::ThresholdRow<std::uint16_t>() { return thr_row_; }
 
 int Detector::Find(int i) {
   while (parent_[i] != i) {
@@ -150,11 +166,21 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   Background(image);
   Segment(image);
 
+  // Largest first: a dot with a code ring claims the smaller components inside its ring zone
+  // before they are measured, so ring segments cost nothing and are never reported.
   DetectionSummary& s = result_.summary;
+  comp_order_.resize(comps_.size());
+  for (std::size_t i = 0; i < comps_.size(); ++i) comp_order_[i] = static_cast<int>(i);
+  std::sort(comp_order_.begin(), comp_order_.end(), [this](int p, int q) { return comps_[p].area > comps_[q].area; });
   cands_.clear();
-  for (const Component& c : comps_) {
-    const double r_max = options_.max_radius_px;
-    const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
+  const double r_max = options_.max_radius_px;
+  const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
+  for (std::size_t i = 0; i < comp_order_.size(); ++i) {
+    const Component& c = comps_[comp_order_[i]];
+    if (c.suppressed) {
+      ++s.ring_segments;
+      continue;
+    }
     if (c.area < min_area || c.x1 - c.x0 > 2 * r_max + 4 || c.y1 - c.y0 > 2 * r_max + 4) {
       ++s.rejected_size;
       continue;
@@ -164,30 +190,15 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       continue;
     }
     Candidate cand;
-    if (Measure(image, c, &cand)) cands_.push_back(cand);
-  }
-  // Largest first: a dot with a code ring claims the smaller blobs inside its ring zone.
-  std::sort(cands_.begin(), cands_.end(), [](const Candidate& p, const Candidate& q) { return p.t.area > q.t.area; });
-  for (std::size_t i = 0; i < cands_.size(); ++i) {
-    Candidate& d = cands_[i];
-    if (d.suppressed) continue;
-    Decode(image, &d);
-    if (!d.t.coded) continue;
-    const Affine aff(d.t);
-    const double reach = 3.8 * d.t.a;
-    for (std::size_t j = i + 1; j < cands_.size(); ++j) {
-      Candidate& e = cands_[j];
-      if (e.suppressed || std::abs(e.t.x - d.t.x) > reach || std::abs(e.t.y - d.t.y) > reach) continue;
-      const double rho = aff.Rho(e.t.x, e.t.y);
-      if (rho > 1.2 && rho < 3.8) {
-        e.suppressed = true;
-        ++s.ring_segments;
-      }
+    if (Measure(image, c, &cand)) {
+      Accept(image, &cand, i + 1, 0);
+    } else if (shape_rejected_) {
+      Split(image, c, i + 1);
     }
   }
   for (Candidate& c : cands_) {
-    if (c.suppressed) continue;
     Centroid(image, &c);
+    if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
     result_.targets.push_back(c.t);
     if (c.t.id >= 0) ++s.coded;
   }
@@ -195,6 +206,82 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
             [](const Target& p, const Target& q) { return p.y < q.y || (p.y == q.y && p.x < q.x); });
   s.targets = static_cast<int>(result_.targets.size());
   return result_;
+}
+
+// Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
+// `next` in comp_order_ (and the split parts from `split_next`) that lie in its ring zone.
+template <typename T>
+void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
+  Decode(image, cand);
+  cands_.push_back(*cand);
+  if (!cand->t.coded) return;
+  const Affine aff(cand->t);
+  const double reach = 3.8 * cand->t.a;
+  const auto claim = [&](Component& e) {
+    const double ex = e.sum_x / e.area, ey = e.sum_y / e.area;
+    if (e.suppressed || std::abs(ex - cand->t.x) > reach || std::abs(ey - cand->t.y) > reach) return;
+    const double rho = aff.Rho(ex, ey);
+    e.suppressed = rho > 1.2 && rho < 3.8;
+  };
+  for (std::size_t j = next; j < comp_order_.size(); ++j) claim(comps_[comp_order_[j]]);
+  for (std::size_t j = split_next; j < split_comps_.size(); ++j) claim(split_comps_[j]);
+}
+
+// A component that is no ellipse may be a dot merged with its own code ring (steep views,
+// blur across a narrow dark annulus) or with a glint: its half-maximum set, left in
+// blob_mask_ by Measure, is split into 8-connected parts, each measured on its own.
+template <typename T>
+void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t next) {
+  const int wx0 = c.x0 - 1, wy0 = c.y0 - 1, ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
+  split_mask_.assign(blob_mask_.begin(), blob_mask_.end());
+  split_comps_.clear();
+  const double min_area = kPi * options_.min_radius_px * options_.min_radius_px;
+  for (int start = 0; start < ww * wh; ++start) {
+    if (split_mask_[start] != 2) continue;
+    pixels_.clear();
+    stack_.clear();
+    stack_.push_back(start);
+    split_mask_[start] = 3;
+    while (!stack_.empty()) {
+      const int p = stack_.back();
+      stack_.pop_back();
+      pixels_.push_back(p);
+      const int px = p % ww, py = p / ww;
+      for (int dy = -1; dy <= 1; ++dy)
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int qx = px + dx, qy = py + dy;
+          if (qx < 0 || qy < 0 || qx >= ww || qy >= wh) continue;
+          const int q = qy * ww + qx;
+          if (split_mask_[q] == 2) split_mask_[q] = 3, stack_.push_back(q);
+        }
+    }
+    if (pixels_.size() < min_area) continue;
+    std::sort(pixels_.begin(), pixels_.end());
+    Component part{ww, -1, wh, -1, 0, 0, 0, static_cast<int>(order_.size()), 0, false, false};
+    for (std::size_t k = 0; k < pixels_.size();) {
+      const int y = pixels_[k] / ww, x0 = pixels_[k] % ww;
+      std::size_t e = k + 1;
+      while (e < pixels_.size() && pixels_[e] == pixels_[e - 1] + 1 && pixels_[e] / ww == y) ++e;
+      const int x1 = x0 + static_cast<int>(e - k) - 1, len = x1 - x0 + 1;
+      runs_.push_back({wy0 + y, wx0 + x0, wx0 + x1});
+      order_.push_back(static_cast<int>(runs_.size()) - 1);
+      ++part.run_count;
+      part.x0 = std::min(part.x0, wx0 + x0), part.x1 = std::max(part.x1, wx0 + x1);
+      part.y0 = std::min(part.y0, wy0 + y), part.y1 = std::max(part.y1, wy0 + y);
+      part.area += len;
+      part.sum_x += 0.5 * (2 * (wx0 + x0) + len - 1) * len;
+      part.sum_y += static_cast<double>(wy0 + y) * len;
+      k = e;
+    }
+    split_comps_.push_back(part);
+  }
+  if (split_comps_.size() < 2) return;
+  std::sort(split_comps_.begin(), split_comps_.end(), [](const Component& p, const Component& q) { return p.area > q.area; });
+  for (std::size_t k = 0; k < split_comps_.size(); ++k) {
+    if (split_comps_[k].suppressed) continue;
+    Candidate cand;
+    if (Measure(image, split_comps_[k], &cand)) Accept(image, &cand, next, k + 1);
+  }
 }
 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
@@ -237,47 +324,59 @@ void Detector::Background(const ImageView<T>& im) {
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold
-// row is re-interpolated every 4 rows (the grid varies over tens of rows); the compare
-// loop has no branch and vectorises, and background words of 8 mask bytes are skipped.
+// row is re-interpolated every 16 rows (the grid varies over tens of rows); the compare
+// loop has no branch and vectorises, and all-zero blocks of 32 mask bytes are skipped.
 template <typename T>
 void Detector::Segment(const ImageView<T>& im) {
   const int W = im.width, H = im.height, cell = options_.cell_px;
   const double offset = std::max(options_.threshold_sigma * result_.summary.noise_sigma, options_.min_contrast);
   const double maxval = std::numeric_limits<T>::max();
   thr_row_f_.resize(grid_w_);
-  thr_row_.resize(W);
-  mask_row_.resize(W + 8);
+  mask_row_.resize(W + 32);
   runs_.clear();
   parent_.clear();
   int prev_begin = 0, prev_end = 0;
+  std::vector<T>& thr_row = ThresholdRow<T>();
+  thr_row.resize(W);
   for (int y = 0; y < H; ++y) {
-    if (y % 4 == 0) {
-      const double v = std::clamp((y + 2.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
+    if (y % 16 == 0) {
+      const double v = std::clamp((y + 8.0) / cell - 0.5, 0.0, grid_h_ - 1.0);
       const int j = std::min(static_cast<int>(v), std::max(0, grid_h_ - 2));
       const int j1 = std::min(j + 1, grid_h_ - 1);
       const float fv = static_cast<float>(v - j);
       for (int i = 0; i < grid_w_; ++i)
-        thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv;
-      for (int x = 0; x < W; ++x) {
-        const double u = std::clamp((x + 0.5) / cell - 0.5, 0.0, grid_w_ - 1.0);
-        const int i = std::min(static_cast<int>(u), std::max(0, grid_w_ - 2));
-        const int i1 = std::min(i + 1, grid_w_ - 1);
-        const double t = thr_row_f_[i] + (u - i) * (thr_row_f_[i1] - thr_row_f_[i]) + offset;
-        thr_row_[x] = static_cast<std::uint16_t>(std::min(maxval, std::floor(t)));
+        thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv + static_cast<float>(offset);
+      // Piecewise linear between cell centres x_i = (i + ½)·cell − ½, constant beyond the ends.
+      const float top = static_cast<float>(maxval);
+      T* out = thr_row.data();
+      const auto ramp = [&](int xa, int xb, float v0, float slope, float x0) {
+        for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(std::min(top, v0 + slope * (x - x0)));
+      };
+      const float half = 0.5f * cell - 0.5f;
+      int x = 0;
+      const int first = std::min(W, static_cast<int>(std::ceil(half)));
+      ramp(0, first, thr_row_f_[0], 0, 0);
+      x = first;
+      for (int i = 0; i + 1 < grid_w_ && x < W; ++i) {
+        const float xi = i * cell + half;
+        const int xe = std::min(W, static_cast<int>(std::ceil(xi + cell)));
+        ramp(x, xe, thr_row_f_[i], (thr_row_f_[i + 1] - thr_row_f_[i]) / cell, xi);
+        x = xe;
       }
+      ramp(x, W, thr_row_f_[grid_w_ - 1], 0, 0);
     }
     const T* row = im.data + y * im.stride;
     std::uint8_t* mask = mask_row_.data();
-    const std::uint16_t* thr = thr_row_.data();
+    const T* thr = thr_row.data();
     for (int x = 0; x < W; ++x) mask[x] = row[x] > thr[x];
-    std::fill(mask + W, mask + W + 8, 0);
+    std::fill(mask + W, mask + W + 32, 0);
 
     const int cur_begin = static_cast<int>(runs_.size());
     for (int x = 0; x < W;) {
-      std::uint64_t word;
-      std::memcpy(&word, mask + x, 8);
-      if (word == 0) {
-        x += 8;
+      std::uint64_t word[4];
+      std::memcpy(word, mask + x, 32);
+      if ((word[0] | word[1] | word[2] | word[3]) == 0) {
+        x += 32;
         continue;
       }
       while (!mask[x]) ++x;
@@ -308,7 +407,7 @@ void Detector::Segment(const ImageView<T>& im) {
     const int root = Find(i);
     if (label_[root] < 0) {
       label_[root] = static_cast<int>(comps_.size());
-      comps_.push_back({runs_[i].x0, runs_[i].x1, runs_[i].y, runs_[i].y, 0, 0, 0, false});
+      comps_.push_back({runs_[i].x0, runs_[i].x1, runs_[i].y, runs_[i].y, 0, 0, 0, 0, 0, false, false});
     }
     const int l = label_[root];
     label_[i] = l;
@@ -317,7 +416,10 @@ void Detector::Segment(const ImageView<T>& im) {
     c.x0 = std::min(c.x0, r.x0);
     c.x1 = std::max(c.x1, r.x1);
     c.y1 = r.y;
-    c.area += r.x1 - r.x0 + 1;
+    const int len = r.x1 - r.x0 + 1;
+    c.area += len;
+    c.sum_x += 0.5 * (r.x0 + r.x1) * len;
+    c.sum_y += static_cast<double>(r.y) * len;
     ++c.run_count;
     c.edge = c.edge || r.x0 == 0 || r.x1 == W - 1 || r.y == 0 || r.y == H - 1;
   }
@@ -341,6 +443,7 @@ void Detector::Segment(const ImageView<T>& im) {
 template <typename T>
 bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* out) {
   DetectionSummary& s = result_.summary;
+  shape_rejected_ = false;
   const int wx0 = c.x0 - 1, wy0 = c.y0 - 1;
   const int ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
   blob_mask_.assign(static_cast<std::size_t>(ww) * wh, 0);
@@ -440,12 +543,13 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   const double edge_rms_px = std::sqrt(ss / ne) * r_eq;
   const double limit = std::max(options_.edge_rms_floor_px, options_.max_edge_rms * r_eq);
   const double fill = n / (kPi * a * b);
-  if (r_eq < r_min || r_eq > options_.max_radius_px) {
+  if (b < r_min || r_eq > options_.max_radius_px) {
     ++s.rejected_size;
     return false;
   }
   if (edge_rms_px > limit || a > options_.max_axis_ratio * b || fill < 0.8 || fill > 1.25) {
     ++s.rejected_shape;
+    shape_rejected_ = true;
     return false;
   }
   Target& t = out->t;
@@ -460,16 +564,20 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   t.background = bg;
   t.quality = std::clamp(1.0 - edge_rms_px / limit, 0.0, 1.0);
   out->half_level = half;
-  out->suppressed = false;
+  out->phase = 0;
+  out->word = 0;
+  out->ring_contrast = 0;
   return true;
 }
 
 // Reads the code ring in the dot's normalised frame. Three concentric profiles (2.25r, 2.5r,
 // 2.75r) of 8 samples per sector; the sector phase is the one whose sector cores are furthest
-// from the mid level. A bit is accepted only if the core samples of all three profiles agree
-// with margin, and the dark annulus (1.5r) must be dark all round. The dark level is the
-// median of the annulus and the outside (3.45r); the outside itself may hold parts of a
-// neighbour's ring (targets on the samples are that close), so it is not required dark.
+// from the mid level. A bit is accepted only if the 4 core samples of all three profiles are
+// on its side of mid (the middle two by a margin), no sample of the annulus (1.5r) or of the
+// ring is darker than the background (an occluder), and the annulus is dark all round. The
+// dark level is the median of the annulus and the outside (3.45r); the outside itself may hold
+// parts of a neighbour's ring (targets on the samples are that close) or an occluder next to
+// the target, so it is not tested.
 template <typename T>
 void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
@@ -478,30 +586,22 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   static const double kRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
   ring_.resize(kProfiles * NA);
   const Affine aff(t);
-  bool inside = true;
-  int n_in = 0;
-  for (int j = 0; j < NA; ++j) {
-    const double phi = 2 * kPi * (j + 0.5) / NA, cp = std::cos(phi), sp = std::sin(phi);
-    for (int p = 0; p < kProfiles; ++p) {
-      double x, y;
-      aff.Map(kRho[p], cp, sp, &x, &y);
-      float v = std::numeric_limits<float>::quiet_NaN();
-      if (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1) {
-        v = Sample(im, x, y);
-        ++n_in;
-      } else {
-        inside = false;
-      }
-      ring_[p * NA + j] = v;
-    }
-  }
-  // Ring present: the brightest tenth of the code-ring samples is well above background,
-  // relative to the dot's own brightness (same retro-reflective material).
-  float* prof = ring_.data() + NA;  // 2.5r profile
+  // The whole code ring (to 3r) must be in the frame to be read; samples further out may not be.
+  const auto within = [&](double rho) {
+    const double ex = rho * std::hypot(aff.m00, aff.m01), ey = rho * std::hypot(aff.m10, aff.m11);
+    return t.x - ex >= 0 && t.y - ey >= 0 && t.x + ex <= im.width - 1 && t.y + ey <= im.height - 1;
+  };
+  const bool inside = within(3.0);
+  // Ring present: the brightest tenth of the 2.5r profile is well above background, relative
+  // to the dot's own brightness (same retro-reflective material).
+  float* prof = ring_.data() + NA;
   samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
   int m = 0;
-  for (int j = 0; j < NA; ++j)
-    if (!std::isnan(prof[j])) samples_[m++] = prof[j];
+  for (int j = 0; j < NA; ++j) {
+    double x, y;
+    aff.Map(kRho[1], cos_[j], sin_[j], &x, &y);
+    if (inside || (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1)) samples_[m++] = prof[j] = Sample(im, x, y);
+  }
   if (m < NA / 4) return;
   const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
   const double dot = t.peak - t.background;
@@ -513,10 +613,29 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     ++s.rings_unread;
     return;
   }
+  const bool outside_in = within(kRho[4]);
+  for (int j = 0; j < NA; ++j)
+    for (int p : {0, 2, 3, 4}) {
+      double x, y;
+      aff.Map(kRho[p], cos_[j], sin_[j], &x, &y);
+      const bool ok = p != 4 || outside_in || (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1);
+      ring_[p * NA + j] = ok ? Sample(im, x, y) : std::numeric_limits<float>::quiet_NaN();
+    }
   m = 0;
-  for (int j = 0; j < 2 * NA; ++j) samples_[m++] = ring_[3 * NA + j];
+  for (int j = 0; j < 2 * NA; ++j)
+    if (!std::isnan(ring_[3 * NA + j])) samples_[m++] = ring_[3 * NA + j];
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
+  // Occluders in front of the target (not retro-reflective) are darker than the background
+  // around it: any dark sample clearly below the local background means the ring may be
+  // partly hidden, whole sectors included, so it is not read.
+  const double hidden = t.background - std::max(4.0 * s.noise_sigma, 0.03 * contrast);
+  for (int j = 0; j < NA; ++j) {  // the annulus; beyond 3r (not the target) may be hidden
+    if (ring_[3 * NA + j] < hidden) {
+      ++s.rings_unread;
+      return;
+    }
+  }
   for (int j = 0; j < NA; ++j) {
     if (ring_[3 * NA + j] > dark + 0.3 * contrast) {
       ++s.rings_unread;
@@ -544,7 +663,8 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
         const double v = ring_[p * NA + (best_o + NS * k + i) % NA];
-        if (bit ? v < mid + margin : v > mid - margin) {
+        const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
+        if ((bit ? v < mid + m : v > mid - m) || v < hidden) {
           ++s.rings_unread;
           return;
         }
@@ -557,6 +677,9 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     return;
   }
   t.id = code;
+  cand->phase = best_o;
+  cand->word = word;
+  cand->ring_contrast = contrast;
 }
 
 // Gray-weighted centroid: weights I − b over the pixels inside 1.5× the half-maximum ellipse
@@ -577,17 +700,19 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int x1 = std::min(im.width - 1, static_cast<int>(std::ceil(w.x + ext)));
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
+    const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
     double bsum = 0, bn = 0;
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) {
-        const double rho = aff.Rho(x, y);
-        if (rho > rho_w && rho <= rho_b) bsum += im(x, y), bn += 1;
+        const double rho2 = aff.Rho2(x, y);
+        if (rho2 > w2 && rho2 <= b2) bsum += im(x, y), bn += 1;
       }
     const double bg = bn > 0 ? bsum / bn : t.background;
+    // Negative weights clipped: measured better on the samples than unclipped (0.0118 vs 0.0128 px).
     double sw = 0, swx = 0, swy = 0;
     for (int y = y0; y <= y1; ++y)
       for (int x = x0; x <= x1; ++x) {
-        if (aff.Rho(x, y) > rho_w) continue;
+        if (aff.Rho2(x, y) > w2) continue;
         const double v = im(x, y) - bg;
         if (v <= 0) continue;
         sw += v, swx += v * x, swy += v * y;
@@ -604,6 +729,61 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     t.x = ellipse_x;
     t.y = ellipse_y;
   }
+}
+
+// Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the
+// image of the circle's centre by ≈ ρ²·d (to first order). The dot (ρ = 1) gives c₁ = c₀ + d;
+// the inner edge of the code ring (ρ = 2) is centred at c₁ + 3d. Along a ray from c₁ in the
+// normalised frame, that edge is crossed at t ≈ 2s + 3·(d_u · e) (s absorbs a scale error of the
+// dot's ellipse); rays through the cores of the bright sectors give s and d_u by least squares,
+// and the centre reported is c₀ = c₁ − A·d_u.
+template <typename T>
+void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
+  Target& t = cand->t;
+  const Affine aff(t);
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  constexpr double kStep = 0.05;
+  Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
+  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
+  int n = 0;
+  for (int k = 0; k < N; ++k) {
+    if (!((cand->word >> k) & 1)) continue;
+    for (int i = 2; i < NS - 2; ++i) {
+      const int j = (cand->phase + NS * k + i) % NA;
+      const double cp = cos_[j], sp = sin_[j];
+      double x, y;
+      aff.Map(1.5, cp, sp, &x, &y);
+      const double lo = Sample(im, x, y);
+      aff.Map(2.5, cp, sp, &x, &y);
+      const double hi = Sample(im, x, y);
+      if (hi - lo < 0.5 * cand->ring_contrast) continue;
+      const double level = 0.5 * (lo + hi);
+      double prev = lo, cross = -1;
+      for (int step = 1; step <= 20; ++step) {
+        const double rho = 1.5 + kStep * step;
+        aff.Map(rho, cp, sp, &x, &y);
+        const double v = Sample(im, x, y);
+        if (v >= level) {
+          cross = rho - kStep * (v - level) / std::max(v - prev, 1e-9);
+          break;
+        }
+        prev = v;
+      }
+      if (cross < 0) continue;
+      const Eigen::Vector3d row(2.0, 3.0 * cp, -3.0 * sp);
+      normal += row * row.transpose();
+      rhs += row * cross;
+      ++n;
+    }
+  }
+  if (n < 8) return;
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(normal);
+  if (!(eig.eigenvalues()[0] > 0.05 * n)) return;  // bright sectors all on one side
+  const Eigen::Vector3d sol = normal.ldlt().solve(rhs);
+  const double dx = aff.m00 * sol[1] + aff.m01 * sol[2], dy = aff.m10 * sol[1] + aff.m11 * sol[2];
+  if (!(std::hypot(dx, dy) < 0.25)) return;  // beyond any plausible bias: leave c₁
+  t.x -= dx;
+  t.y -= dy;
 }
 
 }  // namespace photopose
