@@ -266,7 +266,8 @@ TRACKER_SIGMA_PER_M_MM = 0.006
 
 
 def tracker_sigma_mm(points, tracker_position) -> np.ndarray:
-    """1-σ per coordinate (mm) of the simulated tracker: 15 µm + 6 µm/m × distance."""
+    """1-σ per coordinate (mm) of the simulated tracker: 15 µm + 6 µm/m × distance. The one
+    noise model of the mocks: the mock tracker (photopose_mocks.tracker) uses it too."""
     d_m = np.linalg.norm(np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(tracker_position, dtype=np.float64), axis=1) / 1000.0
     return TRACKER_SIGMA_CONST_MM + TRACKER_SIGMA_PER_M_MM * d_m
 
