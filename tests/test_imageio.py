@@ -31,3 +31,21 @@ def test_bad_files(tmp_path):
 def test_samples_load(samples):
     img = read_image(samples / "sample0.png")
     assert img.shape == (2048, 2448) and img.dtype == np.uint8
+
+
+def test_atomic_write_gives_plain_file_mode(tmp_path):
+    import os
+    import stat
+
+    from photopose.io import atomic_write
+
+    umask = os.umask(0o022)
+    os.umask(umask)
+    with atomic_write(tmp_path / "a.txt") as f:
+        f.write("x")
+    assert stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode) == 0o666 & ~umask
+    os.chmod(tmp_path / "a.txt", 0o640)
+    with atomic_write(tmp_path / "a.txt") as f:
+        f.write("y")
+    assert stat.S_IMODE(os.stat(tmp_path / "a.txt").st_mode) == 0o640
+    assert (tmp_path / "a.txt").read_text() == "y"

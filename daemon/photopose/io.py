@@ -141,6 +141,10 @@ def read_field(path: str | os.PathLike) -> TargetField:
     return TargetField(np.array(ids, dtype=np.int64), xyz, _sigma(path, header, rows))
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 @contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[Any]:
     """Writes to a temporary file beside `path` and renames it into place only on success,
@@ -149,6 +153,13 @@ def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[Any]:
     directory = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=directory)
     try:
+        # mkstemp makes the file private (0600); give it the mode a plain open() would, or
+        # keep the mode of the file it replaces.
+        try:
+            file_mode = os.stat(path).st_mode & 0o7777
+        except FileNotFoundError:
+            file_mode = 0o666 & ~_UMASK
+        os.fchmod(fd, file_mode)
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": ""})) as f:
             yield f
             f.flush()
