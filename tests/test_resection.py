@@ -228,3 +228,15 @@ def test_random_corruptions_never_give_a_wrong_pose(seed):
         ids[1] = ids[0]  # a duplicated ID
     r = resect(ids, xy, s.camera, s.field)
     assert_honest(r, s.W_from_P, f"seed {seed}")
+
+
+def test_australis_camera_gives_the_same_pose():
+    # The same scene through an australis camera (converted from the opencv one): the
+    # resection works with either model and finds the true pose.
+    s = make_scene(11, noise_px=0.0)
+    cam_a = s.camera.to_australis()
+    xy = cam_a.project(s.W_from_P.inverse().apply(s.field.xyz[np.isin(s.field.ids, s.ids)]))
+    r = resect(s.ids, xy, cam_a, s.field)
+    assert r.ok, r.reason
+    dt, dang = pose_error(r.pose, s.W_from_P)
+    assert dt < 1e-5 and dang < 1e-7
