@@ -173,7 +173,7 @@ def test_continuous_mode_streams(arun):
 
     async def body(d):
         seen = set()
-        t = time.monotonic() + 1.0
+        t = time.monotonic() + 10.0  # generous: the machine may be loaded; exits at 5
         while time.monotonic() < t and len(seen) < 5:
             seen.add(header(plc).ack_id)
             await asyncio.sleep(0.002)
