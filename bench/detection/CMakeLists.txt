@@ -1,11 +1,6 @@
 # C++ timing of the detector side by side with OpenCV (libopencv-dev): `make bench`.
-find_package(OpenCV QUIET COMPONENTS core imgproc imgcodecs features2d)
-if(NOT OpenCV_FOUND)
-  message(STATUS "bench_detection: OpenCV not found, not built")
-  return()
+photopose_bench(bench_detection SOURCES bench_detection.cc DEPS photopose_detection
+  OPENCV core imgproc imgcodecs features2d)
+if(TARGET bench_detection)
+  target_compile_definitions(bench_detection PRIVATE PHOTOPOSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endif()
-add_executable(bench_detection bench_detection.cc)
-target_compile_options(bench_detection PRIVATE ${PHOTOPOSE_WARNINGS})
-target_include_directories(bench_detection PRIVATE ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(bench_detection PRIVATE photopose_detection ${OpenCV_LIBS})
-target_compile_definitions(bench_detection PRIVATE PHOTOPOSE_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -1,10 +1,2 @@
 # Speed of the resection against OpenCV's solvePnP on the same input (printed table).
-find_package(OpenCV QUIET COMPONENTS core calib3d)
-if(NOT OpenCV_FOUND)
-  message(STATUS "bench/resection: OpenCV not found, benchmark not built")
-  return()
-endif()
-add_executable(bench_resection bench_resection.cc)
-target_compile_options(bench_resection PRIVATE ${PHOTOPOSE_WARNINGS})
-target_include_directories(bench_resection PRIVATE ${OpenCV_INCLUDE_DIRS})
-target_link_libraries(bench_resection PRIVATE photopose_resection ${OpenCV_LIBS})
+photopose_bench(bench_resection SOURCES bench_resection.cc DEPS photopose_resection OPENCV core calib3d)
