@@ -21,8 +21,8 @@ import numpy as np
 from photopose import uncertainty as unc
 from photopose.errors import InputError
 
-# The tracker's stated noise (1 σ per coordinate): 15 µm + 6 µm per metre of range, the
-# range taken from W's origin (the tracker) — used for points given without sx, sy, sz.
+# The tracker's stated noise (1 σ per coordinate): 15 µm + 6 µm per metre of range. Used for
+# points given without sx, sy, sz (range from W's origin, the tracker) and by the mocks.
 TRACKER_SIGMA_MM = 0.015
 TRACKER_SIGMA_MM_PER_M = 0.006
 
@@ -30,11 +30,10 @@ TRACKER_SIGMA_MM_PER_M = 0.006
 CHI2_6_999 = 22.458
 
 
-def tracker_sigma_mm(xyz: np.ndarray, base_mm: float = TRACKER_SIGMA_MM, per_m_mm: float = TRACKER_SIGMA_MM_PER_M) -> np.ndarray:
-    """Per-point isotropic 1-σ (N×3, mm) of the tracker's noise model."""
-    xyz = np.atleast_2d(np.asarray(xyz, dtype=float))
-    s = base_mm + per_m_mm * np.linalg.norm(xyz, axis=1) / 1000.0
-    return np.repeat(s[:, None], 3, axis=1)
+def tracker_sigma_mm(xyz, tracker_position=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Per-point 1-σ per coordinate (N, mm) of the tracker's noise model."""
+    d = np.asarray(xyz, dtype=float).reshape(-1, 3) - np.asarray(tracker_position, dtype=float)
+    return TRACKER_SIGMA_MM + TRACKER_SIGMA_MM_PER_M * np.linalg.norm(d, axis=1) / 1000.0
 
 
 @dataclass
@@ -79,7 +78,7 @@ def control_frame(points, path: str, tool=None, tool_path: str | None = None) ->
         nominal = tool.xyz[[tindex[n] for n in names]]
     rows = [index[n] for n in names]
     xyz = points.xyz[rows]
-    sigma = points.sigma[rows] if points.sigma is not None else tracker_sigma_mm(xyz)
+    sigma = points.sigma[rows] if points.sigma is not None else np.repeat(tracker_sigma_mm(xyz)[:, None], 3, axis=1)
     weights = None if nominal is None else 1.0 / np.mean(sigma**2, axis=1)
     try:
         W_from_M, rms = _frame_from_points(xyz, nominal, weights)

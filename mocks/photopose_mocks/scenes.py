@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from photopose import Pose
+from photopose.handeye import tracker_sigma_mm
 from photopose.io import PointSet, TargetField, write_field as _io_write_field, write_points as _io_write_points
 
 PLAIN_ID_BASE = 100000
@@ -261,15 +262,9 @@ def random_view(rng: np.random.Generator, scene: Scene, *, distance_mm=(900.0, 1
 
 
 # --- laser tracker --------------------------------------------------------------------------
-TRACKER_SIGMA_CONST_MM = 0.015
-TRACKER_SIGMA_PER_M_MM = 0.006
-
-
-def tracker_sigma_mm(points, tracker_position) -> np.ndarray:
-    """1-σ per coordinate (mm) of the simulated tracker: 15 µm + 6 µm/m × distance. The one
-    noise model of the mocks: the mock tracker (photopose_mocks.tracker) uses it too."""
-    d_m = np.linalg.norm(np.asarray(points, dtype=np.float64).reshape(-1, 3) - np.asarray(tracker_position, dtype=np.float64), axis=1) / 1000.0
-    return TRACKER_SIGMA_CONST_MM + TRACKER_SIGMA_PER_M_MM * d_m
+# The simulated tracker uses the product's noise model (photopose.handeye.tracker_sigma_mm:
+# 15 µm + 6 µm/m × distance), so the mocks, the mock tracker and hand-eye's default weights
+# agree by construction.
 
 
 def measure_with_tracker(points, tracker_position, rng: np.random.Generator) -> np.ndarray:
