@@ -7,6 +7,10 @@
 #include <cstring>
 #include <limits>
 
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
+
 #include "common/check.h"
 #include "common/units.h"
 
@@ -98,7 +102,75 @@ struct Affine {
     return u * u + v * v;
   }
   double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
+  // The pixels [*x0, *x1] of row y with Rho2 <= r2, clipped to 0..width−1; false if none.
+  // Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx.
+  bool RowSpan(int y, double r2, int width, int* x0, int* x1) const {
+    const double dy = y - cy;
+    const double alpha = i00 * i00 + i10 * i10, beta = (i00 * i01 + i10 * i11) * dy;
+    const double gamma = (i01 * i01 + i11 * i11) * dy * dy;
+    const double disc = beta * beta - alpha * (gamma - r2);
+    if (!(disc >= 0)) return false;
+    const double root = std::sqrt(disc);
+    *x0 = std::max(0, static_cast<int>(std::ceil(cx + (-beta - root) / alpha)));
+    *x1 = std::min(width - 1, static_cast<int>(std::floor(cx + (-beta + root) / alpha)));
+    return *x0 <= *x1;
+  }
 };
+
+// The k-th smallest (0-based) of n values, decided bit by bit from the top: the largest t with
+// fewer than k + 1 values below it. Branch-free inner loops; a quickselect on noisy samples
+// mispredicts about every other comparison, which cost most of the background's time.
+inline int SelectKth(const std::uint16_t* v, int n, int k) {
+  unsigned all = 0;
+  for (int i = 0; i < n; ++i) all |= v[i];
+  unsigned ans = 0;
+  for (int b = all ? 31 - __builtin_clz(all) : -1; b >= 0; --b) {
+    const std::uint16_t t = static_cast<std::uint16_t>(ans | (1u << b));
+    int below = 0;
+    for (int i = 0; i < n; ++i) below += v[i] < t;
+    if (below <= k) ans = t;
+  }
+  return static_cast<int>(ans);
+}
+
+// Bit i set where row[i] > thr[i], for i < n <= 64; bits from n on are 0.
+inline std::uint64_t AboveMask(const std::uint8_t* row, const std::uint8_t* thr, int n) {
+  std::uint64_t m = 0;
+  int i = 0;
+#ifdef __SSE2__
+  const __m128i zero = _mm_setzero_si128();
+  for (; i + 16 <= n; i += 16) {
+    const __m128i d = _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + i)),
+                                    _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr + i)));
+    const unsigned not_above = static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(d, zero)));
+    m |= static_cast<std::uint64_t>(~not_above & 0xffffu) << i;
+  }
+#endif
+  for (; i < n; ++i) m |= static_cast<std::uint64_t>(row[i] > thr[i]) << i;
+  return m;
+}
+
+inline std::uint64_t AboveMask(const std::uint16_t* row, const std::uint16_t* thr, int n) {
+  std::uint64_t m = 0;
+  int i = 0;
+#ifdef __SSE2__
+  const __m128i zero = _mm_setzero_si128();
+  for (; i + 16 <= n; i += 16) {
+    const auto eq0 = [&](int k) {  // 8 pixels: 0xffff where row <= thr
+      const __m128i d = _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + i + k)),
+                                       _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr + i + k)));
+      return _mm_cmpeq_epi16(d, zero);
+    };
+    const unsigned not_above = static_cast<unsigned>(_mm_movemask_epi8(_mm_packs_epi16(eq0(0), eq0(8))));
+    m |= static_cast<std::uint64_t>(~not_above & 0xffffu) << i;
+  }
+#endif
+  for (; i < n; ++i) m |= static_cast<std::uint64_t>(row[i] > thr[i]) << i;
+  return m;
+}
+
+// Rank of the median as Percentile(·, 0.5) takes it.
+inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
 
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
@@ -286,7 +358,8 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
 // cell), then a 3x3 median over cells so that a cell filled by one large target still gets
-// the background around it. Noise σ: the median over cells of 1.4826·MAD.
+// the background around it. Noise σ: the median over cells of 1.4826·MAD. Samples are
+// integers, so the medians are found bit by bit (SelectKth), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -294,45 +367,46 @@ void Detector::Background(const ImageView<T>& im) {
   grid_w_ = (im.width + cell - 1) / cell;
   grid_h_ = (im.height + cell - 1) / cell;
   grid_bg_.resize(grid_w_ * grid_h_);
-  grid_tmp_.resize(grid_w_ * grid_h_);
+  grid_med_.resize(grid_w_ * grid_h_);
   noise_.resize(grid_w_ * grid_h_);
-  samples_.resize((cell / step + 1) * (cell / step + 1));
+  cell_samples_.resize((cell / step + 1) * (cell / step + 1));
+  std::uint16_t* v = cell_samples_.data();
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
       const int y1 = std::min(im.height, (gy + 1) * cell), x1 = std::min(im.width, (gx + 1) * cell);
       for (int y = gy * cell + step / 2; y < y1; y += step)
-        for (int x = gx * cell + step / 2; x < x1; x += step) samples_[n++] = im(x, y);
-      if (n == 0) samples_[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
-      const float med = Percentile(samples_.data(), samples_.data() + n, 0.5);
-      for (int k = 0; k < n; ++k) samples_[k] = std::abs(samples_[k] - med);
-      grid_tmp_[gy * grid_w_ + gx] = med;
-      noise_[gy * grid_w_ + gx] = 1.4826f * Percentile(samples_.data(), samples_.data() + n, 0.5);
+        for (int x = gx * cell + step / 2; x < x1; x += step) v[n++] = im(x, y);
+      if (n == 0) v[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
+      const int med = SelectKth(v, n, MedianRank(n));
+      for (int k = 0; k < n; ++k) v[k] = static_cast<std::uint16_t>(std::abs(v[k] - med));
+      grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
+      noise_[gy * grid_w_ + gx] = 1.4826f * SelectKth(v, n, MedianRank(n));
     }
   }
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
       for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
-        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) samples_[n++] = grid_tmp_[j * grid_w_ + i];
-      grid_bg_[gy * grid_w_ + gx] = Percentile(samples_.data(), samples_.data() + n, 0.5);
+        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) v[n++] = grid_med_[j * grid_w_ + i];
+      grid_bg_[gy * grid_w_ + gx] = SelectKth(v, n, MedianRank(n));
     }
   }
-  std::copy(grid_bg_.begin(), grid_bg_.end(), grid_tmp_.begin());
-  result_.summary.background_median = Percentile(grid_tmp_.data(), grid_tmp_.data() + grid_tmp_.size(), 0.5);
+  for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
+  result_.summary.background_median = SelectKth(grid_med_.data(), static_cast<int>(grid_med_.size()), MedianRank(grid_med_.size()));
   result_.summary.noise_sigma = std::max(0.5f, Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5));
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold
-// row is re-interpolated every 16 rows (the grid varies over tens of rows); the compare
-// loop has no branch and vectorises, and all-zero blocks of 32 mask bytes are skipped.
+// row is re-interpolated every 16 rows (the grid varies over tens of rows); pixels are
+// compared 64 at a time into a bit mask (SSE2, baseline on x86-64), so dark stretches cost
+// a few instructions per 16 pixels and runs are read off the mask's bit transitions.
 template <typename T>
 void Detector::Segment(const ImageView<T>& im) {
   const int W = im.width, H = im.height, cell = options_.cell_px;
   const double offset = std::max(options_.threshold_sigma * result_.summary.noise_sigma, options_.min_contrast);
   const double maxval = std::numeric_limits<T>::max();
   thr_row_f_.resize(grid_w_);
-  mask_row_.resize(W + 32);
   runs_.clear();
   parent_.clear();
   int prev_begin = 0, prev_end = 0;
@@ -366,23 +440,30 @@ void Detector::Segment(const ImageView<T>& im) {
       ramp(x, W, thr_row_f_[grid_w_ - 1], 0, 0);
     }
     const T* row = im.data + y * im.stride;
-    std::uint8_t* mask = mask_row_.data();
     const T* thr = thr_row.data();
-    for (int x = 0; x < W; ++x) mask[x] = row[x] > thr[x];
-    std::fill(mask + W, mask + W + 32, 0);
-
     const int cur_begin = static_cast<int>(runs_.size());
-    for (int x = 0; x < W;) {
-      std::uint64_t word[4];
-      std::memcpy(word, mask + x, 32);
-      if ((word[0] | word[1] | word[2] | word[3]) == 0) {
-        x += 32;
-        continue;
+    int run_x0 = -1;  // start of a run still open at the block's start
+    for (int x = 0; x < W; x += 64) {
+      std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
+      if (run_x0 < 0 && m == 0) continue;
+      // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.
+      for (;;) {
+        if (run_x0 < 0) {
+          if (m == 0) break;
+          const int s = __builtin_ctzll(m);
+          run_x0 = x + s;
+          m |= (std::uint64_t{1} << s) - 1;  // fill below s: the run's end is the first 0 of m
+        }
+        if (m == ~std::uint64_t{0}) break;  // runs on into the next block
+        const int e = __builtin_ctzll(~m);
+        runs_.push_back({y, run_x0, x + e - 1});
+        parent_.push_back(static_cast<int>(parent_.size()));
+        run_x0 = -1;
+        m &= ~std::uint64_t{0} << e;
       }
-      while (!mask[x]) ++x;
-      const int x0 = x;
-      while (x < W && mask[x]) ++x;
-      runs_.push_back({y, x0, x - 1});
+    }
+    if (run_x0 >= 0) {
+      runs_.push_back({y, run_x0, W - 1});
       parent_.push_back(static_cast<int>(parent_.size()));
     }
     const int cur_end = static_cast<int>(runs_.size());
@@ -505,15 +586,24 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
     return false;
   }
   // Conic A x² + B xy + C y² + D x + E y = 1 (least squares; coordinates are O(1)).
-  Eigen::Matrix<double, 5, 5> N = Eigen::Matrix<double, 5, 5>::Zero();
-  Eigen::Matrix<double, 5, 1> rhs = Eigen::Matrix<double, 5, 1>::Zero();
+  // The normal equations of rows (x², xy, y², x, y) hold 14 distinct moments; summed as scalars
+  // (a generic rank update per point cost 10x more).
+  double m40 = 0, m31 = 0, m22 = 0, m13 = 0, m04 = 0, m30 = 0, m21 = 0, m12 = 0, m03 = 0;
+  double m20 = 0, m11 = 0, m02 = 0, m10 = 0, m01 = 0;
   for (int k = 0; k < ne; ++k) {
-    const double x = edge_x_[k], y = edge_y_[k];
-    const Eigen::Matrix<double, 5, 1> row(x * x, x * y, y * y, x, y);
-    N.selfadjointView<Eigen::Lower>().rankUpdate(row);
-    rhs += row;
+    const double x = edge_x_[k], y = edge_y_[k], xx = x * x, xy = x * y, yy = y * y;
+    m40 += xx * xx, m31 += xx * xy, m22 += xx * yy, m13 += xy * yy, m04 += yy * yy;
+    m30 += xx * x, m21 += xx * y, m12 += x * yy, m03 += yy * y;
+    m20 += xx, m11 += xy, m02 += yy, m10 += x, m01 += y;
   }
-  const Eigen::Matrix<double, 5, 1> q = N.selfadjointView<Eigen::Lower>().ldlt().solve(rhs);
+  Eigen::Matrix<double, 5, 5> N;
+  N << m40, m31, m22, m30, m21,
+       m31, m22, m13, m21, m12,
+       m22, m13, m04, m12, m03,
+       m30, m21, m12, m20, m11,
+       m21, m12, m03, m11, m02;
+  const Eigen::Matrix<double, 5, 1> rhs(m20, m11, m02, m10, m01);
+  const Eigen::Matrix<double, 5, 1> q = N.ldlt().solve(rhs);
   const double A = q[0], B = q[1], C = q[2], D = q[3], E = q[4];
   const double disc = 4 * A * C - B * B;
   if (!(disc > 1e-12) || !std::isfinite(disc)) {
@@ -701,27 +791,37 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
   for (int iter = 0; iter < 2; ++iter) {
     const Affine aff(w);
     const double ext = rho_b * w.a + 1;
-    const int x0 = std::max(0, static_cast<int>(std::floor(w.x - ext)));
-    const int x1 = std::min(im.width - 1, static_cast<int>(std::ceil(w.x + ext)));
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
     const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
-    double bsum = 0, bn = 0;
-    for (int y = y0; y <= y1; ++y)
-      for (int x = x0; x <= x1; ++x) {
-        const double rho2 = aff.Rho2(x, y);
-        if (rho2 > w2 && rho2 <= b2) bsum += im(x, y), bn += 1;
-      }
-    const double bg = bn > 0 ? bsum / bn : t.background;
-    // Negative weights clipped: measured better on the samples than unclipped (0.0118 vs 0.0128 px).
+    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals.
+    std::int64_t bsum = 0, bn = 0;
+    for (int y = y0; y <= y1; ++y) {
+      int ob, oe, ib, ie;
+      if (!aff.RowSpan(y, b2, im.width, &ob, &oe)) continue;
+      if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) ib = oe + 1, ie = oe;
+      const T* row = im.data + y * im.stride;
+      for (int x = ob; x < std::min(ib, oe + 1); ++x) bsum += row[x];
+      for (int x = std::max(ob, ie + 1); x <= oe; ++x) bsum += row[x];
+      bn += (oe - ob + 1) - (std::min(ie, oe) - std::max(ib, ob) + 1);
+    }
+    const double bg = bn > 0 ? static_cast<double>(bsum) / bn : t.background;
+    // Weights I − bg, the negative ones clipped (measured better on the samples than unclipped:
+    // 0.0118 vs 0.0128 px); pixels are integers, so I > bg is I > floor(bg) and the sums are exact.
+    const int floor_bg = static_cast<int>(std::floor(bg));
     double sw = 0, swx = 0, swy = 0;
-    for (int y = y0; y <= y1; ++y)
-      for (int x = x0; x <= x1; ++x) {
-        if (aff.Rho2(x, y) > w2) continue;
-        const double v = im(x, y) - bg;
-        if (v <= 0) continue;
-        sw += v, swx += v * x, swy += v * y;
+    for (int y = y0; y <= y1; ++y) {
+      int ib, ie;
+      if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) continue;
+      const T* row = im.data + y * im.stride;
+      std::int64_t n = 0, si = 0, sx = 0, sxi = 0;
+      for (int x = ib; x <= ie; ++x) {
+        const int v = row[x], on = v > floor_bg;
+        n += on, si += on * v, sx += on * x, sxi += static_cast<std::int64_t>(on * v) * x;
       }
+      const double row_w = si - bg * n;
+      sw += row_w, swx += sxi - bg * sx, swy += row_w * y;
+    }
     if (!(sw > 0)) break;
     w.x = swx / sw;
     w.y = swy / sw;

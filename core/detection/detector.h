@@ -124,13 +124,13 @@ class Detector {
   DetectionResult result_;
   // background grid
   int grid_w_ = 0, grid_h_ = 0;
-  std::vector<float> grid_bg_, grid_tmp_, samples_, noise_;
+  std::vector<float> grid_bg_, samples_, noise_;
+  std::vector<std::uint16_t> grid_med_, cell_samples_;
   // segmentation
   std::vector<float> thr_row_f_;
   std::vector<std::uint8_t> thr_row8_;
   std::vector<std::uint16_t> thr_row_;
   template <typename T> std::vector<T>& ThresholdRow();
-  std::vector<std::uint8_t> mask_row_;
   std::vector<Run> runs_;
   std::vector<int> parent_, label_, order_, comp_order_;
   std::vector<Component> comps_;
