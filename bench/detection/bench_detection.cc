@@ -1,9 +1,13 @@
 // Detection speed, centre accuracy and memory, side by side in one run with OpenCV's
 // SimpleBlobDetector and with threshold + findContours + fitEllipse, on the shared samples
-// (2448x2048, 8-bit, with truth) and on a 4096x3000 mosaic of them. One thread.
+// (2448x2048, 8-bit, with truth), on a 4096x3000 mosaic of them and on 16-bit versions
+// (Mono12 and Mono16 range). One thread. The methods run interleaved (one run of each in
+// turn), so a load change on the shared machine hits all of them alike; besides the wall time
+// each run's thread CPU time is taken, which waiting for a core does not inflate.
 // Usage: bench_detection [SAMPLES_DIR] [runs]
 #include <malloc.h>
 #include <sys/resource.h>
+#include <time.h>
 
 #include <algorithm>
 #include <atomic>
@@ -25,18 +29,32 @@
 
 #include "detection/detector.h"
 
-// Every heap allocation of the process is counted, to show none happens per frame.
+// Every heap allocation of the process is counted, and the bytes in use tracked (with their
+// peak), to show that none happens per frame and what the detector holds.
 static std::atomic<long> g_allocations{0};
+static std::atomic<long> g_heap_bytes{0}, g_heap_peak{0};
+static void Track(void* p, long sign) {
+  const long now = g_heap_bytes += sign * static_cast<long>(malloc_usable_size(p));
+  long peak = g_heap_peak.load();
+  while (now > peak && !g_heap_peak.compare_exchange_weak(peak, now)) {
+  }
+}
 void* operator new(std::size_t n) {
   ++g_allocations;
-  if (void* p = std::malloc(n ? n : 1)) return p;
+  if (void* p = std::malloc(n ? n : 1)) {
+    Track(p, 1);
+    return p;
+  }
   throw std::bad_alloc();
 }
 void* operator new[](std::size_t n) { return operator new(n); }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+void operator delete(void* p) noexcept {
+  if (p) Track(p, -1);
+  std::free(p);
+}
+void operator delete[](void* p) noexcept { operator delete(p); }
+void operator delete(void* p, std::size_t) noexcept { operator delete(p); }
+void operator delete[](void* p, std::size_t) noexcept { operator delete(p); }
 
 using namespace photopose;
 
@@ -84,23 +102,50 @@ std::pair<double, int> Accuracy(const std::vector<Point>& found, const std::vect
   return {n ? std::sqrt(ss / n) : NAN, n};
 }
 
-// Median (and, in g_min_ms, the fastest) of `runs` timings: the machine may be shared.
-double g_min_ms = 0;
-double MedianMs(const std::function<void()>& fn, int runs) {
-  fn();  // warm-up: buffers, caches
-  std::vector<double> ms;
-  for (int i = 0; i < runs; ++i) {
+double Median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? NAN : v[v.size() / 2];
+}
+
+double ThreadCpuMs() {
+  timespec ts;
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return ts.tv_sec * 1e3 + ts.tv_nsec * 1e-6;
+}
+
+// Wall and thread-CPU times of repeated runs of one method.
+struct Timing {
+  std::vector<double> wall_ms, cpu_ms;
+  void Run(const std::function<void()>& fn) {
+    const double c0 = ThreadCpuMs();
     const auto t0 = std::chrono::steady_clock::now();
     fn();
-    ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    wall_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    cpu_ms.push_back(ThreadCpuMs() - c0);
   }
-  std::sort(ms.begin(), ms.end());
-  g_min_ms = ms.front();
-  return ms[ms.size() / 2];
+  double wall() const { return Median(wall_ms); }
+  double cpu() const { return Median(cpu_ms); }
+};
+
+// `runs` rounds; each round runs every method once, in turn (`every[i]`: method i only every
+// so many rounds, for the slow SimpleBlobDetector). One warm-up round first.
+std::vector<Timing> Interleaved(const std::vector<std::function<void()>>& fns, const std::vector<int>& every, int runs) {
+  for (const auto& fn : fns) fn();
+  std::vector<Timing> t(fns.size());
+  for (int r = 0; r < runs; ++r)
+    for (std::size_t i = 0; i < fns.size(); ++i)
+      if (r % every[i] == 0) t[i].Run(fns[i]);
+  return t;
+}
+
+const DetectionResult& Detect(Detector& det, const cv::Mat& im) {
+  if (im.depth() == CV_16U)
+    return det.Detect(ImageView<std::uint16_t>{im.ptr<std::uint16_t>(), im.cols, im.rows, static_cast<std::ptrdiff_t>(im.step1())});
+  return det.Detect(ImageView<std::uint8_t>{im.ptr<std::uint8_t>(), im.cols, im.rows, static_cast<std::ptrdiff_t>(im.step)});
 }
 
 std::vector<Point> Ours(Detector& det, const cv::Mat& im) {
-  const DetectionResult& r = det.Detect(ImageView<std::uint8_t>{im.ptr<std::uint8_t>(), im.cols, im.rows, static_cast<std::ptrdiff_t>(im.step)});
+  const DetectionResult& r = Detect(det, im);
   std::vector<Point> out;
   for (const Target& t : r.targets) out.push_back({t.x, t.y});
   return out;
@@ -122,10 +167,12 @@ std::vector<Point> Blob(const cv::Ptr<cv::SimpleBlobDetector>& d, const cv::Mat&
   return out;
 }
 
-// Global threshold halfway between the samples' background (~12 DN) and the dimmest dots.
-std::vector<Point> Contours(const cv::Mat& im) {
+// Global threshold halfway between the samples' background (~12 DN) and the dimmest dots
+// (scaled for 16-bit frames, whose binary image findContours needs as 8 bit).
+std::vector<Point> Contours(const cv::Mat& im, double scale) {
   cv::Mat bin;
-  cv::threshold(im, bin, 60, 255, cv::THRESH_BINARY);
+  cv::threshold(im, bin, 60 * scale, 255, cv::THRESH_BINARY);
+  if (bin.depth() != CV_8U) bin.convertTo(bin, CV_8U);
   std::vector<std::vector<cv::Point>> contours;
   cv::findContours(bin, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_NONE);
   std::vector<Point> out;
@@ -165,37 +212,76 @@ int main(int argc, char** argv) {
   frames[1](cv::Rect(0, 1096, 2448, 952)).copyTo(big(cv::Rect(0, 2048, 2448, 952)));
   frames[0](cv::Rect(800, 1096, 1648, 952)).copyTo(big(cv::Rect(2448, 2048, 1648, 952)));
 
+  // 16-bit frames: sample0 scaled to the Mono12 (x16) and Mono16 (x256) ranges.
+  cv::Mat mono12, mono16;
+  frames[0].convertTo(mono12, CV_16U, 16);
+  frames[0].convertTo(mono16, CV_16U, 256);
+
   Detector det;
   const auto blob = MakeBlobDetector();
-  std::printf("detection benchmark: one thread, %d runs each (SimpleBlobDetector %d), OpenCV %s\n", runs,
-              std::max(3, runs / 5), CV_VERSION);
+  std::printf("detection benchmark: one thread, %d interleaved runs each (SimpleBlobDetector every 5th), OpenCV %s\n",
+              runs, CV_VERSION);
   cv::setNumThreads(0);  // OpenCV on one thread too
   const long rss0 = PeakRssKb();
 
-  std::printf("\n%-22s %-10s %9s %8s %9s %10s %8s %12s\n", "frame", "method", "median ms", "min ms", "targets", "rms px", "matched", "ours faster");
-  for (std::size_t f = 0; f <= frames.size(); ++f) {
-    const bool mosaic = f == frames.size();
-    const cv::Mat& im = mosaic ? big : frames[f];
-    const std::string name = mosaic ? "mosaic 4096x3000" : truth[f].first + " 2448x2048";
+  struct Frame {
+    std::string name;
+    const cv::Mat* im;
+    int truth;      // index into truth, or -1
+    double scale;   // of the pixel values against the 8-bit samples
+  };
+  const std::vector<Frame> cases = {
+      {truth[0].first + " 2448x2048", &frames[0], 0, 1},
+      {truth[1].first + " 2448x2048", &frames[1], 1, 1},
+      {"mosaic 4096x3000", &big, -1, 1},
+      {"sample0 x16 uint16 (Mono12)", &mono12, 0, 16},
+      {"sample0 x256 uint16 (Mono16)", &mono16, 0, 256},
+  };
+  std::printf("\n%-29s %-10s %9s %8s %9s %8s %10s %8s %14s\n", "frame", "method", "median ms", "min ms", "cpu ms",
+              "targets", "rms px", "matched", "ours faster");
+  for (const Frame& f : cases) {
+    const cv::Mat& im = *f.im;
+    const bool blob_ok = im.depth() == CV_8U;  // SimpleBlobDetector takes 8-bit images only
     std::vector<Point> a, b, c;
-    const double t_ours = MedianMs([&] { a = Ours(det, im); }, runs), m_ours = g_min_ms;
-    const double t_blob = MedianMs([&] { b = Blob(blob, im); }, std::max(3, runs / 5)), m_blob = g_min_ms;
-    const double t_cont = MedianMs([&] { c = Contours(im); }, runs), m_cont = g_min_ms;
-    const std::vector<Point> none;
-    const auto acc = [&](const std::vector<Point>& p) { return mosaic ? std::pair<double, int>(NAN, 0) : Accuracy(p, truth[f].second); };
-    const auto ra = acc(a), rb = acc(b), rc = acc(c);
-    const int nt = mosaic ? 0 : static_cast<int>(truth[f].second.size());
-    std::printf("%-22s %-10s %9.2f %8.2f %9zu %10.4f %4d/%-3d %12s\n", name.c_str(), "photopose", t_ours, m_ours, a.size(), ra.first, ra.second, nt, "");
-    std::printf("%-22s %-10s %9.2f %8.2f %9zu %10.4f %4d/%-3d %11.1fx\n", "", "blob", t_blob, m_blob, b.size(), rb.first, rb.second, nt, t_blob / t_ours);
-    std::printf("%-22s %-10s %9.2f %8.2f %9zu %10.4f %4d/%-3d %11.1fx\n", "", "contours", t_cont, m_cont, c.size(), rc.first, rc.second, nt, t_cont / t_ours);
+    std::vector<std::function<void()>> fns = {[&] { a = Ours(det, im); }, [&] { c = Contours(im, f.scale); }};
+    if (blob_ok) fns.push_back([&] { b = Blob(blob, im); });
+    const std::vector<Timing> t = Interleaved(fns, {1, 1, 5}, runs);
+    const auto acc = [&](const std::vector<Point>& p) {
+      return f.truth < 0 ? std::pair<double, int>(NAN, 0) : Accuracy(p, truth[f.truth].second);
+    };
+    const int nt = f.truth < 0 ? 0 : static_cast<int>(truth[f.truth].second.size());
+    const auto row = [&](const char* name, const char* method, const Timing& tm, const std::vector<Point>& p, bool ratio) {
+      const auto r = acc(p);
+      const double mn = *std::min_element(tm.wall_ms.begin(), tm.wall_ms.end());
+      char faster[32] = "";
+      if (ratio) std::snprintf(faster, sizeof faster, "%.1fx (cpu %.1fx)", tm.wall() / t[0].wall(), tm.cpu() / t[0].cpu());
+      std::printf("%-29s %-10s %9.2f %8.2f %9.2f %8zu %10.4f %4d/%-3d %14s\n", name, method, tm.wall(), mn, tm.cpu(), p.size(),
+                  r.first, r.second, nt, faster);
+    };
+    row(f.name.c_str(), "photopose", t[0], a, false);
+    if (blob_ok) row("", "blob", t[2], b, true);
+    row("", "contours", t[1], c, true);
   }
 
-  // Steady state: the same Detector on frames it has seen sizes of allocates nothing.
-  const long before = g_allocations.load();
-  for (int i = 0; i < 10; ++i)
-    for (const cv::Mat& im : frames) det.Detect(ImageView<std::uint8_t>{im.ptr<std::uint8_t>(), im.cols, im.rows, static_cast<std::ptrdiff_t>(im.step)});
-  const long per_frame = g_allocations.load() - before;
-  std::printf("\nheap allocations in 20 steady-state frames: %ld\n", per_frame);
-  std::printf("peak RSS of the process: %.1f MB (%.1f MB before the first detection)\n", PeakRssKb() / 1024.0, rss0 / 1024.0);
-  return per_frame == 0 ? 0 : 1;
+  // Memory: a fresh Detector grows its buffers on the first frames of each size, then holds
+  // them; in steady state it allocates nothing.
+  const long heap0 = g_heap_bytes.load();
+  g_heap_peak = heap0;
+  long allocations = 0;
+  {
+    Detector fresh;
+    const std::vector<const cv::Mat*> mix = {&frames[0], &frames[1], &big, &mono12};
+    for (const cv::Mat* im : mix) Detect(fresh, *im);
+    const long held = g_heap_bytes.load() - heap0;
+    const long before = g_allocations.load();
+    for (int i = 0; i < 10; ++i)
+      for (const cv::Mat* im : mix) Detect(fresh, *im);
+    allocations = g_allocations.load() - before;
+    std::printf("\nheap allocations in 40 steady-state frames (2448x2048 and 4096x3000, 8 and 16 bit): %ld\n", allocations);
+    std::printf("heap held by the detector: %.2f MB; peak heap of detection: %.2f MB\n", held / 1048576.0,
+                (g_heap_peak.load() - heap0) / 1048576.0);
+  }
+  std::printf("peak RSS of the process: %.1f MB (%.1f MB before the first detection: OpenCV, images)\n",
+              PeakRssKb() / 1024.0, rss0 / 1024.0);
+  return allocations == 0 ? 0 : 1;
 }

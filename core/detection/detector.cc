@@ -66,6 +66,11 @@ std::vector<std::uint32_t> ValidCodes(int bits) {
 
 namespace {
 
+// Components whose area is below this fraction of the filled ellipse of their second moments
+// are measured last (Process). Dots at the segmentation threshold measured 0.98..0.99 (samples
+// and rendered frames, radii 2.4..12 px); ring arcs mostly 0.7..0.94.
+constexpr double kMinMomentFill = 0.95;
+
 // Bilinear interpolation; the caller keeps (x, y) inside [0, w-1] x [0, h-1].
 template <typename T>
 inline float Sample(const ImageView<T>& im, double x, double y) {
@@ -117,7 +122,7 @@ struct Affine {
   }
 };
 
-// The k-th smallest (0-based) of n values, decided bit by bit from the top: the largest t with
+// The k-th smallest (0-based) of n <= 65535 values, decided bit by bit from the top: the largest t with
 // fewer than k + 1 values below it. Branch-free inner loops; a quickselect on noisy samples
 // mispredicts about every other comparison, which cost most of the background's time.
 inline int SelectKth(const std::uint16_t* v, int n, int k) {
@@ -126,47 +131,49 @@ inline int SelectKth(const std::uint16_t* v, int n, int k) {
   unsigned ans = 0;
   for (int b = all ? 31 - __builtin_clz(all) : -1; b >= 0; --b) {
     const std::uint16_t t = static_cast<std::uint16_t>(ans | (1u << b));
-    int below = 0;
+    std::uint16_t below = 0;  // n <= 65535 values: 16-bit lanes vectorise 8 at a time
     for (int i = 0; i < n; ++i) below += v[i] < t;
     if (below <= k) ans = t;
   }
   return static_cast<int>(ans);
 }
 
-// Bit i set where row[i] > thr[i], for i < n <= 64; bits from n on are 0.
-inline std::uint64_t AboveMask(const std::uint8_t* row, const std::uint8_t* thr, int n) {
-  std::uint64_t m = 0;
-  int i = 0;
 #ifdef __SSE2__
-  const __m128i zero = _mm_setzero_si128();
-  for (; i + 16 <= n; i += 16) {
-    const __m128i d = _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + i)),
-                                    _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr + i)));
-    const unsigned not_above = static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(d, zero)));
-    m |= static_cast<std::uint64_t>(~not_above & 0xffffu) << i;
-  }
+// 16 pixels: bit i set where row[i] > thr[i] (saturating difference non-zero).
+inline unsigned Above16(const std::uint8_t* row, const std::uint8_t* thr) {
+  const __m128i d = _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row)),
+                                  _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr)));
+  return ~static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(d, _mm_setzero_si128()))) & 0xffffu;
+}
+inline unsigned Above16(const std::uint16_t* row, const std::uint16_t* thr) {
+  const auto not_above8 = [&](int k) {
+    const __m128i d = _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)),
+                                     _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr + k)));
+    return _mm_cmpeq_epi16(d, _mm_setzero_si128());
+  };
+  return ~static_cast<unsigned>(_mm_movemask_epi8(_mm_packs_epi16(not_above8(0), not_above8(8)))) & 0xffffu;
+}
+#endif
+
+// Bit i set where row[i] > thr[i], for i < n <= 64; bits from n on are 0.
+template <typename T>
+inline std::uint64_t AboveMask(const T* row, const T* thr, int n) {
+  int i = 0;
+  std::uint64_t m = 0;
+#ifdef __SSE2__
+  if (n == 64)
+    return Above16(row, thr) | std::uint64_t{Above16(row + 16, thr + 16)} << 16 |
+           std::uint64_t{Above16(row + 32, thr + 32)} << 32 | std::uint64_t{Above16(row + 48, thr + 48)} << 48;
+  for (; i + 16 <= n; i += 16) m |= std::uint64_t{Above16(row + i, thr + i)} << i;
 #endif
   for (; i < n; ++i) m |= static_cast<std::uint64_t>(row[i] > thr[i]) << i;
   return m;
 }
 
-inline std::uint64_t AboveMask(const std::uint16_t* row, const std::uint16_t* thr, int n) {
-  std::uint64_t m = 0;
-  int i = 0;
-#ifdef __SSE2__
-  const __m128i zero = _mm_setzero_si128();
-  for (; i + 16 <= n; i += 16) {
-    const auto eq0 = [&](int k) {  // 8 pixels: 0xffff where row <= thr
-      const __m128i d = _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + i + k)),
-                                       _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr + i + k)));
-      return _mm_cmpeq_epi16(d, zero);
-    };
-    const unsigned not_above = static_cast<unsigned>(_mm_movemask_epi8(_mm_packs_epi16(eq0(0), eq0(8))));
-    m |= static_cast<std::uint64_t>(~not_above & 0xffffu) << i;
-  }
-#endif
-  for (; i < n; ++i) m |= static_cast<std::uint64_t>(row[i] > thr[i]) << i;
-  return m;
+// out[x] = min(top, v0 + slope·(x − x0)) for x in [xa, xb) (vectorises: no aliasing state).
+template <typename T>
+void Ramp(T* out, int xa, int xb, float v0, float slope, float x0, float top) {
+  for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(static_cast<int>(std::min(top, v0 + slope * (x - x0))));
 }
 
 // Rank of the median as Percentile(·, 0.5) takes it.
@@ -238,12 +245,17 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   Background(image);
   Segment(image);
 
-  // Largest first: a dot with a code ring claims the smaller components inside its ring zone
-  // before they are measured, so ring segments cost nothing and are never reported.
+  // Compact components first, then the deferred ones, each largest first: a dot with a code
+  // ring claims the components after it inside its ring zone before they are measured, so ring
+  // segments cost nothing and are never reported. Arcs of a ring can be larger than its dot;
+  // being deferred, they are claimed rather than measured and split in vain.
   DetectionSummary& s = result_.summary;
   comp_order_.resize(comps_.size());
   for (std::size_t i = 0; i < comps_.size(); ++i) comp_order_[i] = static_cast<int>(i);
-  std::sort(comp_order_.begin(), comp_order_.end(), [this](int p, int q) { return comps_[p].area > comps_[q].area; });
+  std::sort(comp_order_.begin(), comp_order_.end(), [this](int p, int q) {
+    const Component &a = comps_[p], &b = comps_[q];
+    return a.deferred != b.deferred ? b.deferred : a.area > b.area;
+  });
   cands_.clear();
   const double r_max = options_.max_radius_px;
   const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
@@ -318,14 +330,9 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
       const int p = stack_.back();
       stack_.pop_back();
       pixels_.push_back(p);
-      const int px = p % ww, py = p / ww;
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx) {
-          const int qx = px + dx, qy = py + dy;
-          if (qx < 0 || qy < 0 || qx >= ww || qy >= wh) continue;
-          const int q = qy * ww + qx;
-          if (split_mask_[q] == 2) split_mask_[q] = 3, stack_.push_back(q);
-        }
+      // The window has a 1-pixel margin around the component: neighbours are inside it.
+      for (const int q : {p - ww - 1, p - ww, p - ww + 1, p - 1, p + 1, p + ww - 1, p + ww, p + ww + 1})
+        if (split_mask_[q] == 2) split_mask_[q] = 3, stack_.push_back(q);
     }
     if (pixels_.size() < min_area) continue;
     std::sort(pixels_.begin(), pixels_.end());
@@ -393,7 +400,9 @@ void Detector::Background(const ImageView<T>& im) {
     }
   }
   for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
-  result_.summary.background_median = SelectKth(grid_med_.data(), static_cast<int>(grid_med_.size()), MedianRank(grid_med_.size()));
+  const auto mid = grid_med_.begin() + MedianRank(grid_med_.size());
+  std::nth_element(grid_med_.begin(), mid, grid_med_.end());
+  result_.summary.background_median = *mid;
   result_.summary.noise_sigma = std::max(0.5f, Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5));
 }
 
@@ -423,9 +432,7 @@ void Detector::Segment(const ImageView<T>& im) {
       // Piecewise linear between cell centres x_i = (i + ½)·cell − ½, constant beyond the ends.
       const float top = static_cast<float>(maxval);
       T* out = thr_row.data();
-      const auto ramp = [&](int xa, int xb, float v0, float slope, float x0) {
-        for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(std::min(top, v0 + slope * (x - x0)));
-      };
+      const auto ramp = [out, top](int xa, int xb, float v0, float slope, float x0) { Ramp(out, xa, xb, v0, slope, x0, top); };
       const float half = 0.5f * cell - 0.5f;
       int x = 0;
       const int first = std::min(W, static_cast<int>(std::ceil(half)));
@@ -501,11 +508,22 @@ void Detector::Segment(const ImageView<T>& im) {
     c.area += len;
     c.sum_x += 0.5 * (r.x0 + r.x1) * len;
     c.sum_y += static_cast<double>(r.y) * len;
+    // Σ x² over x0..x1 = S(x1) − S(x0 − 1), S(n) = n(n + 1)(2n + 1)/6.
+    const auto s2 = [](double n) { return n * (n + 1) * (2 * n + 1) / 6; };
+    c.sum_xx += s2(r.x1) - s2(r.x0 - 1);
+    c.sum_xy += static_cast<double>(r.y) * 0.5 * (r.x0 + r.x1) * len;
+    c.sum_yy += static_cast<double>(r.y) * r.y * len;
     ++c.run_count;
     c.edge = c.edge || r.x0 == 0 || r.x1 == W - 1 || r.y == 0 || r.y == H - 1;
   }
   int offset_runs = 0;
   for (Component& c : comps_) {
+    // A filled ellipse has area = 4π·sqrt(det Σ) (Σ its second moments, plus 1/12 for pixels);
+    // ring arcs, a dot merged with its ring or a glint have far less.
+    const double n = static_cast<double>(c.area), mx = c.sum_x / n, my = c.sum_y / n;
+    const double vxx = c.sum_xx / n - mx * mx + 1.0 / 12, vyy = c.sum_yy / n - my * my + 1.0 / 12;
+    const double vxy = c.sum_xy / n - mx * my;
+    c.deferred = n < kMinMomentFill * 4 * kPi * std::sqrt(std::max(0.0, vxx * vyy - vxy * vxy));
     c.run_begin = offset_runs;
     offset_runs += c.run_count;
     c.run_count = 0;

@@ -99,6 +99,8 @@ class Detector {
     int run_begin, run_count;
     bool edge;
     bool suppressed;  // inside the ring zone of a coded target
+    double sum_xx = 0, sum_xy = 0, sum_yy = 0;
+    bool deferred = false;  // far from a filled ellipse: measured after the compact components
   };
   struct Candidate {
     Target t;
