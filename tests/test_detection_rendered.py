@@ -32,3 +32,12 @@ def test_occluded_rings_get_no_wrong_id():
     stats = evaluate_rendered(range(10, 13), occluders=25)
     assert stats.wrong_ids == []
     assert stats.n_occluded_coded > 0
+
+
+def test_rings_hidden_by_a_raised_target_or_crossed_by_a_cable_tie_get_no_wrong_id():
+    # Frames of the 1000-frame benchmark that once gave wrong IDs: 752 and 923, a raised target
+    # hiding two 1 sectors of the ring behind it; 1369, a cable tie across two 0 sectors.
+    stats = evaluate_rendered([752, 923])
+    assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
+    stats = evaluate_rendered([1369], occluders=3, glints=4, cable_ties=2)
+    assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"

@@ -71,6 +71,11 @@ namespace {
 // and rendered frames, radii 2.4..12 px); ring arcs mostly 0.7..0.94.
 constexpr double kMinMomentFill = 0.95;
 
+// Target geometry in units of the dot radius (SPEC.md §3): the code ring ends at 3r; a plain
+// dot's dark ground is taken to reach 2r (as the renderer draws it).
+constexpr double kRingOuter = 3.0;
+constexpr double kPlainGround = 2.0;
+
 // Bilinear interpolation; the caller keeps (x, y) inside [0, w-1] x [0, h-1].
 template <typename T>
 inline float Sample(const ImageView<T>& im, double x, double y) {
@@ -280,6 +285,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       Split(image, c, i + 1);
     }
   }
+  DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
     Centroid(image, &c);
     if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
@@ -290,6 +296,61 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
             [](const Target& p, const Target& q) { return p.y < q.y || (p.y == q.y && p.x < q.x); });
   s.targets = static_cast<int>(result_.targets.size());
   return result_;
+}
+
+// Two ways for a ring to give a valid, wrong code that no test of its own samples sees (5 of
+// 2000 rendered frames before this test):
+// - A raised target in front hides part of the ring behind its sticker, dark like a 0 sector.
+//   To flip a 1 unseen the sticker (to 3r coded, 2r plain, as rendered) must cover a sector's
+//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. Which of
+//   the two is in front is not known: both lose their IDs. (On the samples neighbours' rings
+//   come closer than 3r without overlapping.)
+// - Something bright across a 0 sector (a cable tie, a glint) makes it a 1. Such things go on
+//   beyond the ring: a 1 sector that is still bright at kBeyondRho, where no other target's
+//   pattern explains it, is not trusted.
+template <typename T>
+void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
+  constexpr int kRim = 32;
+  constexpr double kHiddenRho = 2.4, kBeyondRho = 3.3;
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  for (Candidate& c : cands_) {
+    if (c.t.id < 0) continue;
+    const Affine aff(c.t);
+    const double reach = kBeyondRho * c.t.a;
+    bool doubtful = false;
+    for (const Candidate& o : cands_) {
+      if (&o == &c) continue;
+      const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
+      if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
+      const Affine other(o.t);
+      doubtful = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
+      for (int k = 0; k < kRim && !doubtful; ++k) {
+        double x, y;
+        other.Map(o.t.coded ? kRingOuter : kPlainGround, std::cos(2 * kPi * k / kRim), std::sin(2 * kPi * k / kRim), &x, &y);
+        doubtful = aff.Rho(x, y) < kHiddenRho;
+      }
+      if (doubtful) break;
+    }
+    for (int k = 0; k < N && !doubtful; ++k) {
+      if (!((c.word >> k) & 1)) continue;
+      for (int i = 2; i < NS - 2 && !doubtful; ++i) {
+        const int j = (c.phase + NS * k + i) % NA;
+        double x, y;
+        aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
+        if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1 || Sample(im, x, y) <= c.ring_mid) continue;
+        doubtful = true;
+        for (const Candidate& o : cands_) {
+          if (&o == &c || std::abs(o.t.x - x) > kRingOuter * o.t.a || std::abs(o.t.y - y) > kRingOuter * o.t.a) continue;
+          const double rho = Affine(o.t).Rho(x, y);
+          if (rho < (o.t.coded ? kRingOuter + 0.1 : 1.5)) doubtful = false;  // its ring or its dot
+        }
+      }
+    }
+    if (doubtful) {
+      c.t.id = -1;
+      ++result_.summary.rings_unread;
+    }
+  }
 }
 
 // Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
@@ -680,6 +741,7 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   out->phase = 0;
   out->word = 0;
   out->ring_contrast = 0;
+  out->ring_mid = 0;
   return true;
 }
 
@@ -793,6 +855,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   cand->phase = best_o;
   cand->word = word;
   cand->ring_contrast = contrast;
+  cand->ring_mid = mid;
 }
 
 // Gray-weighted centroid: weights I − b over the pixels inside 1.5× the half-maximum ellipse
@@ -856,19 +919,32 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
 
 // Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the
 // image of the circle's centre by ≈ ρ²·d (to first order). The dot (ρ = 1) gives c₁ = c₀ + d;
-// the inner edge of the code ring (ρ = 2) is centred at c₁ + 3d. Along a ray from c₁ in the
-// normalised frame, that edge is crossed at t ≈ 2s + 3·(d_u · e) (s absorbs a scale error of the
-// dot's ellipse); rays through the cores of the bright sectors give s and d_u by least squares,
-// and the centre reported is c₀ = c₁ − A·d_u.
+// the code ring's inner edge (ρ = 2) is centred at c₁ + 3d, its outer edge (ρ = 3) at c₁ + 8d.
+// Along a ray from c₁ in the normalised frame the edges are crossed at t₂ ≈ 2s₂ + 3·(δ·e) and
+// t₃ ≈ 3s₃ + 8·(δ·e) (s₂, s₃ absorb scale errors of the dot's ellipse, δ = A⁻¹d); rays through
+// the cores of the bright sectors give s₂, s₃ and δ by least squares (rays off by more than
+// 3σ dropped once: a neighbour's ring reaching in), and the centre reported is c₀ = c₁ − A·δ.
 template <typename T>
 void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
   const Affine aff(t);
   const int N = options_.bits, NS = 8, NA = N * NS;
   constexpr double kStep = 0.05;
-  Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
-  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
-  int n = 0;
+  // The level crossing between rho_a (on the side of value va) and rho_b, stepping from rho_a.
+  const auto crossing = [&](double cp, double sp, double rho_a, double rho_b, double va, double level) {
+    const double dir = rho_b > rho_a ? 1 : -1;
+    const bool rising = level > va;
+    double prev = va, x, y;
+    for (int step = 1; step * kStep <= std::abs(rho_b - rho_a) + 1e-9; ++step) {
+      const double rho = rho_a + dir * kStep * step;
+      aff.Map(rho, cp, sp, &x, &y);
+      const double v = Sample(im, x, y);
+      if (rising ? v >= level : v <= level) return rho - dir * kStep * (v - level) / (v - prev);
+      prev = v;
+    }
+    return -1.0;
+  };
+  rays_.clear();
   for (int k = 0; k < N; ++k) {
     if (!((cand->word >> k) & 1)) continue;
     for (int i = 2; i < NS - 2; ++i) {
@@ -879,31 +955,43 @@ void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
       const double lo = Sample(im, x, y);
       aff.Map(2.5, cp, sp, &x, &y);
       const double hi = Sample(im, x, y);
-      if (hi - lo < 0.5 * cand->ring_contrast) continue;
-      const double level = 0.5 * (lo + hi);
-      double prev = lo, cross = -1;
-      for (int step = 1; step <= 20; ++step) {
-        const double rho = 1.5 + kStep * step;
-        aff.Map(rho, cp, sp, &x, &y);
-        const double v = Sample(im, x, y);
-        if (v >= level) {
-          cross = rho - kStep * (v - level) / std::max(v - prev, 1e-9);
-          break;
-        }
-        prev = v;
+      aff.Map(3.5, cp, sp, &x, &y);
+      const bool out_in = x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1;
+      const double out = out_in ? Sample(im, x, y) : hi;
+      if (hi - lo >= 0.5 * cand->ring_contrast) {
+        const double t2 = crossing(cp, sp, 1.5, 2.5, lo, 0.5 * (lo + hi));
+        if (t2 > 0) rays_.push_back({t2, {2, 0, 3 * cp, -3 * sp}});
       }
-      if (cross < 0) continue;
-      const Eigen::Vector3d row(2.0, 3.0 * cp, -3.0 * sp);
-      normal += row * row.transpose();
-      rhs += row * cross;
-      ++n;
+      if (hi - out >= 0.5 * cand->ring_contrast) {
+        const double t3 = crossing(cp, sp, 3.5, 2.5, out, 0.5 * (out + hi));
+        if (t3 > 0) rays_.push_back({t3, {0, 3, 8 * cp, -8 * sp}});
+      }
     }
   }
-  if (n < 8) return;
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(normal);
-  if (!(eig.eigenvalues()[0] > 0.05 * n)) return;  // bright sectors all on one side
-  const Eigen::Vector3d sol = normal.ldlt().solve(rhs);
-  const double dx = aff.m00 * sol[1] + aff.m01 * sol[2], dy = aff.m10 * sol[1] + aff.m11 * sol[2];
+  Eigen::Vector4d sol = Eigen::Vector4d::Zero();
+  for (int pass = 0; pass < 2; ++pass) {
+    Eigen::Matrix4d normal = Eigen::Matrix4d::Zero();
+    Eigen::Vector4d rhs = Eigen::Vector4d::Zero();
+    int n = 0;
+    double limit = std::numeric_limits<double>::infinity();
+    if (pass == 1) {
+      double ss = 0;
+      for (const EdgeRay& r : rays_) ss += std::pow(r.t - Eigen::Vector4d(r.row).dot(sol), 2);
+      limit = 3 * std::sqrt(ss / std::max<std::size_t>(1, rays_.size()));
+    }
+    for (const EdgeRay& r : rays_) {
+      const Eigen::Vector4d row(r.row);
+      if (std::abs(r.t - row.dot(sol)) > limit) continue;
+      normal += row * row.transpose();
+      rhs += row * r.t;
+      ++n;
+    }
+    if (n < 12 || normal(0, 0) == 0 || normal(1, 1) == 0) return;
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix4d> eig(normal);
+    if (!(eig.eigenvalues()[0] > 0.05 * n)) return;  // bright sectors all on one side
+    sol = normal.ldlt().solve(rhs);
+  }
+  const double dx = aff.m00 * sol[2] + aff.m01 * sol[3], dy = aff.m10 * sol[2] + aff.m11 * sol[3];
   if (!(std::hypot(dx, dy) < 0.25)) return;  // beyond any plausible bias: leave c₁
   t.x -= dx;
   t.y -= dy;

@@ -108,6 +108,7 @@ class Detector {
     int phase;              // of the read ring: sample index where sector 0 starts
     std::uint32_t word;     // the bits as read, sector 0 first
     double ring_contrast;   // DN
+    double ring_mid;        // DN, between the ring's dark and bright levels
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
@@ -119,6 +120,7 @@ class Detector {
   template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
   template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   double BackgroundAt(double x, double y) const;
   int Find(int i);
 
@@ -145,6 +147,10 @@ class Detector {
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
   std::vector<double> cos_, sin_;  // ring sample directions
+  struct EdgeRay {
+    double t, row[4];  // crossing, and its row of the least-squares system
+  };
+  std::vector<EdgeRay> rays_;  // of CorrectPerspective
 };
 
 // One-shot convenience (allocates a Detector).
