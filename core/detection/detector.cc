@@ -160,6 +160,30 @@ inline unsigned Above16(const std::uint16_t* row, const std::uint16_t* thr) {
 }
 #endif
 
+// True if all 64 pixels from row are <= t: the test for a dark block, against the block's
+// lowest threshold, costs no per-pixel threshold.
+inline bool AllAtMost64(const std::uint8_t* row, std::uint16_t t) {
+#ifdef __SSE2__
+  const __m128i v = _mm_set1_epi8(static_cast<char>(t));
+  const auto excess = [&](int k) { return _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v); };
+  const __m128i any = _mm_or_si128(_mm_or_si128(excess(0), excess(16)), _mm_or_si128(excess(32), excess(48)));
+  return _mm_movemask_epi8(_mm_cmpeq_epi8(any, _mm_setzero_si128())) == 0xffff;
+#else
+  return std::all_of(row, row + 64, [t](std::uint8_t p) { return p <= t; });
+#endif
+}
+inline bool AllAtMost64(const std::uint16_t* row, std::uint16_t t) {
+#ifdef __SSE2__
+  const __m128i v = _mm_set1_epi16(static_cast<short>(t));
+  __m128i any = _mm_setzero_si128();
+  for (int k = 0; k < 64; k += 8)
+    any = _mm_or_si128(any, _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v));
+  return _mm_movemask_epi8(_mm_cmpeq_epi16(any, _mm_setzero_si128())) == 0xffff;
+#else
+  return std::all_of(row, row + 64, [t](std::uint16_t p) { return p <= t; });
+#endif
+}
+
 // Bit i set where row[i] > thr[i], for i < n <= 64; bits from n on are 0.
 template <typename T>
 inline std::uint64_t AboveMask(const T* row, const T* thr, int n) {
@@ -175,10 +199,17 @@ inline std::uint64_t AboveMask(const T* row, const T* thr, int n) {
   return m;
 }
 
-// out[x] = min(top, v0 + slope·(x − x0)) for x in [xa, xb) (vectorises: no aliasing state).
+using detail::RampPiece;
+
 template <typename T>
-void Ramp(T* out, int xa, int xb, float v0, float slope, float x0, float top) {
-  for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(static_cast<int>(std::min(top, v0 + slope * (x - x0))));
+inline int ThresholdAt(const RampPiece& q, int x, float top) {
+  return static_cast<T>(static_cast<int>(std::min(top, q.v0 + q.slope * (x - q.x0))));
+}
+
+// out[x] for x in [xa, xb) of piece q (vectorises: no aliasing state).
+template <typename T>
+void Ramp(T* out, int xa, int xb, RampPiece q, float top) {
+  for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(static_cast<int>(std::min(top, q.v0 + q.slope * (x - q.x0))));
 }
 
 // Rank of the median as Percentile(·, 0.5) takes it.
@@ -468,9 +499,9 @@ void Detector::Background(const ImageView<T>& im) {
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold
-// row is re-interpolated every 16 rows (the grid varies over tens of rows); pixels are
-// compared 64 at a time into a bit mask (SSE2, baseline on x86-64), so dark stretches cost
-// a few instructions per 16 pixels and runs are read off the mask's bit transitions.
+// row is re-interpolated every 16 rows (the grid varies over tens of rows). A block of 64
+// pixels all at most the block's lowest threshold is skipped at once; others are compared
+// into a bit mask (SSE2, baseline on x86-64) and runs read off its bit transitions.
 template <typename T>
 void Detector::Segment(const ImageView<T>& im) {
   const int W = im.width, H = im.height, cell = options_.cell_px;
@@ -491,27 +522,51 @@ void Detector::Segment(const ImageView<T>& im) {
       for (int i = 0; i < grid_w_; ++i)
         thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv + static_cast<float>(offset);
       // Piecewise linear between cell centres x_i = (i + ½)·cell − ½, constant beyond the ends.
-      const float top = static_cast<float>(maxval);
-      T* out = thr_row.data();
-      const auto ramp = [out, top](int xa, int xb, float v0, float slope, float x0) { Ramp(out, xa, xb, v0, slope, x0, top); };
+      // Only the pieces' parameters now; a block's thresholds are computed when a row needs them.
+      ramps_.clear();
       const float half = 0.5f * cell - 0.5f;
-      int x = 0;
       const int first = std::min(W, static_cast<int>(std::ceil(half)));
-      ramp(0, first, thr_row_f_[0], 0, 0);
-      x = first;
+      ramps_.push_back({0, first, thr_row_f_[0], 0, 0});
+      int x = first;
       for (int i = 0; i + 1 < grid_w_ && x < W; ++i) {
         const float xi = i * cell + half;
         const int xe = std::min(W, static_cast<int>(std::ceil(xi + cell)));
-        ramp(x, xe, thr_row_f_[i], (thr_row_f_[i + 1] - thr_row_f_[i]) / cell, xi);
+        ramps_.push_back({x, xe, thr_row_f_[i], (thr_row_f_[i + 1] - thr_row_f_[i]) / cell, xi});
         x = xe;
       }
-      ramp(x, W, thr_row_f_[grid_w_ - 1], 0, 0);
+      ramps_.push_back({x, W, thr_row_f_[grid_w_ - 1], 0, 0});
+      // Each piece is monotonic, so a block's lowest threshold is at the ends of its pieces; one
+      // less, against rounding.
+      block_min_.resize((W + 63) / 64);
+      block_ready_.assign(block_min_.size(), 0);
+      std::size_t r = 0;
+      for (int b = 0; b * 64 < W; ++b) {
+        const int xa = b * 64, xb = std::min(W, xa + 64);
+        while (ramps_[r].xb <= xa) ++r;
+        int lowest = std::numeric_limits<int>::max();
+        for (std::size_t q = r; q < ramps_.size() && ramps_[q].xa < xb; ++q) {
+          if (ramps_[q].xa >= ramps_[q].xb) continue;
+          for (const int e : {std::max(xa, ramps_[q].xa), std::min(xb, ramps_[q].xb) - 1})
+            lowest = std::min(lowest, ThresholdAt<T>(ramps_[q], e, static_cast<float>(maxval)));
+        }
+        block_min_[b] = static_cast<std::uint16_t>(std::max(0, lowest - 1));
+      }
     }
+    // The thresholds of block b, computed once per band.
+    const auto block_thresholds = [&](int b) {
+      if (block_ready_[b]) return;
+      const int xa = b * 64, xb = std::min(W, xa + 64);
+      for (const RampPiece& q : ramps_)
+        if (q.xa < xb && q.xb > xa) Ramp(thr_row.data(), std::max(xa, q.xa), std::min(xb, q.xb), q, static_cast<float>(maxval));
+      block_ready_[b] = 1;
+    };
     const T* row = im.data + y * im.stride;
     const T* thr = thr_row.data();
     const int cur_begin = static_cast<int>(runs_.size());
     int run_x0 = -1;  // start of a run still open at the block's start
     for (int x = 0; x < W; x += 64) {
+      if (run_x0 < 0 && x + 64 <= W && AllAtMost64(row + x, block_min_[x / 64])) continue;
+      block_thresholds(x / 64);
       std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
       if (run_x0 < 0 && m == 0) continue;
       // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.

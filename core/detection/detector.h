@@ -79,6 +79,14 @@ struct ImageView {
   T operator()(int x, int y) const { return data[y * stride + x]; }
 };
 
+namespace detail {
+// One linear piece of a threshold row: T(x) = min(top, v0 + slope·(x − x0)) on [xa, xb).
+struct RampPiece {
+  int xa, xb;
+  float v0, slope, x0;
+};
+}  // namespace detail
+
 class Detector {
  public:
   explicit Detector(const DetectionOptions& options = {});
@@ -135,6 +143,9 @@ class Detector {
   std::vector<std::uint8_t> thr_row8_;
   std::vector<std::uint16_t> thr_row_;
   template <typename T> std::vector<T>& ThresholdRow();
+  std::vector<std::uint16_t> block_min_;  // lowest threshold of each 64-pixel block of the row
+  std::vector<std::uint8_t> block_ready_;  // its thresholds are in the threshold row
+  std::vector<detail::RampPiece> ramps_;
   std::vector<Run> runs_;
   std::vector<int> parent_, label_, order_, comp_order_;
   std::vector<Component> comps_;
