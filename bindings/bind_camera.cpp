@@ -69,6 +69,8 @@ top-left pixel at (0, 0). See docs/camera-models.md for the australis convention
                              },
                              "parameters that d_intrinsics of project_jacobian refers to (all but pixel_size_mm)")
       .def_property_readonly("focal_px", &Camera::FocalPx, "mean focal length in pixels")
+      .def_property_readonly("fold_r2", &Camera::fold_r2,
+                             "r^2 where the radial distortion folds back (opencv: normalised, australis: mm^2); inf if never")
       .def(
           "project",
           [](const Camera& c, const Eigen::Ref<const Points3>& points) {

@@ -25,6 +25,7 @@ PHOTOPOSE_BINDING(resection, 30) {
   PHOTOPOSE_OPTION(ransac_confidence);
   PHOTOPOSE_OPTION(ransac_seed);
   PHOTOPOSE_OPTION(match_plain);
+  PHOTOPOSE_OPTION(min_coded_with_prior);
   PHOTOPOSE_OPTION(plain_gate_px);
   PHOTOPOSE_OPTION(plain_ambiguity_ratio);
   PHOTOPOSE_OPTION(ambiguity_rms_ratio);
@@ -42,6 +43,8 @@ PHOTOPOSE_BINDING(resection, 30) {
       .def_readonly("n_id_matches", &ResectionSummary::n_id_matches)
       .def_readonly("n_plain_matches", &ResectionSummary::n_plain_matches)
       .def_readonly("n_unknown_ids", &ResectionSummary::n_unknown_ids)
+      .def_readonly("n_beyond_fold", &ResectionSummary::n_beyond_fold,
+                    "rejected matches that lie beyond the lens distortion's fold at the solution")
       .def_readonly("duplicate_ids", &ResectionSummary::duplicate_ids)
       .def_readonly("ransac_iterations", &ResectionSummary::ransac_iterations)
       .def_readonly("lm_iterations", &ResectionSummary::lm_iterations)

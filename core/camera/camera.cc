@@ -2,7 +2,9 @@
 
 #include <Eigen/Cholesky>
 
+#include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "common/check.h"
 
@@ -24,12 +26,58 @@ const std::vector<std::string>& Camera::ParameterNames(CameraModel model) {
   return model == CameraModel::kOpenCv ? opencv : australis;
 }
 
+namespace {
+
+// A root of g in [lo, hi] with g(lo) > 0 >= g(hi), to relative 1e-15.
+template <typename G>
+double Bisect(const G& g, double lo, double hi) {
+  for (int i = 0; i < 200 && hi - lo > 1e-15 * hi; ++i) {
+    const double mid = 0.5 * (lo + hi);
+    (g(mid) > 0 ? lo : hi) = mid;
+  }
+  return lo;
+}
+
+// Smallest s > 0 with 1 + 3a s + 5b s² + 7c s³ = 0 (s = r² of the fold), +inf if none. The
+// critical points of the cubic split (0, ∞) into monotonic pieces; the first piece whose end
+// is not positive holds the root, found by bisection.
+double FoldRadiusSquared(double a, double b, double c) {
+  auto g = [&](double s) { return 1 + s * (3 * a + s * (5 * b + s * 7 * c)); };
+  std::vector<double> ends;
+  // g'(s) = 3a + 10b s + 21c s².
+  if (c != 0) {
+    const double disc = 100 * b * b - 4 * 21 * c * 3 * a;
+    if (disc >= 0) {
+      for (double sign : {-1.0, 1.0}) ends.push_back((-10 * b + sign * std::sqrt(disc)) / (42 * c));
+    }
+  } else if (b != 0) {
+    ends.push_back(-3 * a / (10 * b));
+  }
+  std::sort(ends.begin(), ends.end());
+  double lo = 0;
+  for (double e : ends) {
+    if (e <= lo) continue;
+    if (g(e) <= 0) return Bisect(g, lo, e);
+    lo = e;
+  }
+  // Beyond the last critical point g is monotonic: it has a root there only if it falls.
+  const double top = 7 * c != 0 ? 7 * c : (5 * b != 0 ? 5 * b : 3 * a);
+  if (!(top < 0)) return HUGE_VAL;
+  double hi = std::max(1.0, 2 * lo);
+  while (g(hi) > 0 && hi < 1e300) hi *= 2;
+  return Bisect(g, lo, hi);
+}
+
+}  // namespace
+
 Camera::Camera(CameraModel model, int width, int height, const std::vector<double>& params)
     : model_(model), width_(width), height_(height) {
   PHOTOPOSE_CHECK(static_cast<int>(params.size()) == num_params(), CameraModelName(model), " camera needs ",
                   num_params(), " parameters, got ", params.size());
   for (size_t i = 0; i < params.size(); ++i) p_[i] = params[i];
   Check();
+  fold_r2_ = model == CameraModel::kOpenCv ? FoldRadiusSquared(p_[kK1], p_[kK2], p_[kK3])
+                                           : FoldRadiusSquared(p_[kAK1], p_[kAK2], p_[kAK3]);
 }
 
 void Camera::Check() const {
@@ -115,7 +163,7 @@ bool Camera::AustralisPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eige
       break;
     }
   }
-  if (!converged || !m.allFinite()) return false;
+  if (!converged || !m.allFinite() || !(m.squaredNorm() < fold_r2_)) return false;
   Eigen::Matrix2d d_delta;
   AustralisCorrection(m, &d_delta);
   dF = Eigen::Matrix2d::Identity() + d_delta;
@@ -153,6 +201,7 @@ bool Camera::NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn)
   if (model_ == CameraModel::kAustralis) {
     const double s = p_[kPixelSize], c = p_[kC];
     const Eigen::Vector2d m((px.x() - 0.5 * (width_ - 1)) * s - p_[kXp], -(px.y() - 0.5 * (height_ - 1)) * s - p_[kYp]);
+    if (!(m.squaredNorm() < fold_r2_)) return false;
     const Eigen::Vector2d ideal = m + AustralisCorrection(m, nullptr);
     *xn = Eigen::Vector2d(ideal.x() / c, -ideal.y() / c);
     return xn->allFinite();
@@ -170,6 +219,7 @@ bool Camera::NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn)
     const double det = dn.determinant();
     if (!(det > 0)) return false;  // the distortion folds here: no unique ray
     if (F.norm() < 1e-14 * (1 + x.norm())) {
+      if (!(x.squaredNorm() < fold_r2_)) return false;  // a ray beyond the fold: not this pixel's
       *xn = x;
       return true;
     }

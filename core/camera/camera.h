@@ -17,11 +17,18 @@
 //   x̄ + Δx = c X/Z,   ȳ + Δy = −c Y/Z
 // (the photogrammetric camera frame is (X, −Y, −Z) of P). So undistortion is closed-form
 // and projection solves the equation above by Newton's method.
+//
+// Distortion fold: the radial polynomial ρ(r) = r·(1 + k1 r² + k2 r⁴ + k3 r⁶) (opencv: r of
+// the ideal normalised point; australis: r of the measured point in mm, K1..K3) is monotonic
+// only up to its first turning point, dρ/dr = 1 + 3k1 r² + 5k2 r⁴ + 7k3 r⁶ = 0. Beyond it
+// the polynomial folds back and maps rays onto pixels that belong to other rays: such a
+// point is no valid image point, and Project / PixelFromNormalized / NormalizedFromPixel fail.
 
 #include <Eigen/Core>
 #include <Eigen/LU>
 
 #include <array>
+#include <cmath>
 #include <string>
 #include <vector>
 
@@ -64,9 +71,12 @@ class Camera {
   double param(int i) const { return p_[i]; }
   // Mean focal length in pixels (for thresholds expressed in pixels).
   double FocalPx() const;
+  // r² of the distortion fold (see above; opencv: normalised units, australis: mm²);
+  // +inf when the radial polynomial never turns.
+  double fold_r2() const { return fold_r2_; }
 
-  // Pixel of a point in P. False (and *px untouched) if Z <= 0 or the australis Newton
-  // iteration does not converge. Optional analytic Jacobians: w.r.t. the point (2×3) and
+  // Pixel of a point in P. False (and *px untouched) if Z <= 0, the point lies beyond the
+  // distortion fold, or the australis Newton iteration does not converge. Optional analytic Jacobians: w.r.t. the point (2×3) and
   // w.r.t. the first num_intrinsics() parameters (2×k).
   bool Project(const Eigen::Vector3d& point_P, Eigen::Vector2d* px, Eigen::Matrix<double, 2, 3>* d_point = nullptr,
                IntrinsicsJacobian* d_intrinsics = nullptr) const;
@@ -74,18 +84,22 @@ class Camera {
   // The same from normalised coordinates (X/Z, Y/Z) of P (inline: the resection's inner loop).
   bool PixelFromNormalized(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn = nullptr,
                            IntrinsicsJacobian* d_intrinsics = nullptr) const {
-    return model_ == CameraModel::kOpenCv ? OpenCvPixel(xn, px, d_xn, d_intrinsics)
-                                          : AustralisPixel(xn, px, d_xn, d_intrinsics);
+    if (model_ == CameraModel::kAustralis) return AustralisPixel(xn, px, d_xn, d_intrinsics);
+    if (!(xn.squaredNorm() < fold_r2_)) return false;
+    OpenCvPixel(xn, px, d_xn, d_intrinsics);
+    return true;
   }
 
   // Undistortion: normalised coordinates of the ray through a pixel. opencv iterates Newton's
   // method to 1e-14 (normalised units) and returns false if that is not reached in 30 steps
-  // or the distortion folds there (Jacobian determinant <= 0); australis is closed-form.
+  // or the distortion folds there (Jacobian determinant <= 0, or the ray beyond the fold);
+  // australis is closed-form (false beyond the fold).
   bool NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn) const;
 
  private:
 
-  bool OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const {
+  // The opencv polynomial without the fold test (Newton's iterates may step beyond it).
+  void OpenCvPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const {
     const double x = xn.x(), y = xn.y();
     const double k1 = p_[kK1], k2 = p_[kK2], k3 = p_[kK3], p1 = p_[kP1], p2 = p_[kP2];
     const double r2 = x * x + y * y, r4 = r2 * r2, r6 = r4 * r2;
@@ -101,7 +115,6 @@ class Camera {
       *d_xn << p_[kFx] * dxx, p_[kFx] * dxy, p_[kFy] * dxy, p_[kFy] * dyy;
     }
     if (d_in) OpenCvIntrinsicsJacobian(x, y, xd, yd, d_in);
-    return true;
   }
   void OpenCvIntrinsicsJacobian(double x, double y, double xd, double yd, IntrinsicsJacobian* d_in) const;
   bool AustralisPixel(const Eigen::Vector2d& xn, Eigen::Vector2d* px, Eigen::Matrix2d* d_xn, IntrinsicsJacobian* d_in) const;
@@ -111,6 +124,7 @@ class Camera {
   CameraModel model_ = CameraModel::kOpenCv;
   int width_ = 0, height_ = 0;
   Params p_{};
+  double fold_r2_ = HUGE_VAL;
 };
 
 // ---- conversion between models ----

@@ -93,6 +93,44 @@ TEST_P(CameraModels, PointsBehindAreNotProjected) {
 
 INSTANTIATE_TEST_SUITE_P(Both, CameraModels, ::testing::Values(0, 1));
 
+// Strong barrel distortion, k1 = −0.5: ρ(r) = r − 0.5 r³ turns at r² = 2/3 (ρ = 0.544) and
+// maps r = 1 back onto ρ = 0.5, the image of r ≈ 0.60: not a valid image point.
+TEST(CameraFold, OpenCvRadiusAndProjection) {
+  const Camera c(CameraModel::kOpenCv, 2448, 2048, {1000, 1000, 1224, 1024, -0.5, 0, 0, 0, 0});
+  EXPECT_NEAR(c.fold_r2(), 2.0 / 3.0, 1e-12);
+  Eigen::Vector2d p, xn;
+  EXPECT_TRUE(c.Project({0.8, 0, 1}, &p));   // r² = 0.64 < 2/3
+  EXPECT_FALSE(c.Project({1.0, 0, 1}, &p));  // folded back to u = 1224 + 500
+  EXPECT_FALSE(c.PixelFromNormalized({0.6, 0.6}, &p));
+  // The pixel at ρ = 0.5 has exactly one valid ray, inside the fold.
+  ASSERT_TRUE(c.NormalizedFromPixel({1224 + 500, 1024}, &xn));
+  EXPECT_LT(xn.squaredNorm(), c.fold_r2());
+  EXPECT_NEAR(xn.x() - 0.5 * xn.x() * xn.x() * xn.x(), 0.5, 1e-12);
+  // Beyond ρ(fold) no ray reaches the image.
+  EXPECT_FALSE(c.NormalizedFromPixel({1224 + 600, 1024}, &xn));
+}
+
+TEST(CameraFold, PolynomialCases) {
+  // No distortion, or a polynomial that never turns: no fold.
+  EXPECT_TRUE(std::isinf(Camera(CameraModel::kOpenCv, 100, 100, {100, 100, 50, 50, 0, 0, 0, 0, 0}).fold_r2()));
+  EXPECT_TRUE(std::isinf(Camera(CameraModel::kOpenCv, 100, 100, {100, 100, 50, 50, 0.1, 0.01, 0, 0, 0}).fold_r2()));
+  EXPECT_GT(SampleOpenCv().fold_r2(), 3.9);  // the samples' lens: r ≈ 2, far outside its image (r < 0.7)
+  // k3 < 0 alone: 1 + 7 k3 s³ = 0.
+  const double k3 = -0.01;
+  EXPECT_NEAR(Camera(CameraModel::kOpenCv, 100, 100, {100, 100, 50, 50, 0, 0, 0, 0, k3}).fold_r2(),
+              std::cbrt(-1 / (7 * k3)), 1e-9);
+  // Australis, in mm²: K1 = −1e-3 /mm² turns at r² = 1/(3e-3) mm².
+  const Camera a(CameraModel::kAustralis, 2448, 2048, {8.0, 0, 0, -1e-3, 0, 0, 0, 0, 0, 0, 0.00345});
+  EXPECT_NEAR(a.fold_r2(), 1 / 3e-3, 1e-6);
+  Eigen::Vector2d p;
+  const double r_fold = std::sqrt(a.fold_r2());
+  const double ideal_at_fold = r_fold * (1 - 1e-3 * r_fold * r_fold);  // mm: the largest ideal radius reached
+  EXPECT_TRUE(a.PixelFromNormalized({0.99 * ideal_at_fold / 8.0, 0}, &p));
+  // Beyond it the only solution of m + Δ(m) = ideal is a measured point on the other side.
+  EXPECT_FALSE(a.PixelFromNormalized({1.01 * ideal_at_fold / 8.0, 0}, &p));
+  EXPECT_FALSE(a.NormalizedFromPixel({0.5 * 2447 + 1.01 * r_fold / 0.00345, 0.5 * 2047}, &p));
+}
+
 TEST(Camera, AustralisConventionAxes) {
   // No corrections: the principal point at the image centre maps to pixel ((W-1)/2, (H-1)/2);
   // a point right of and above the axis in P (x > 0, y < 0) has x_mm > 0, y_mm > 0.

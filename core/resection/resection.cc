@@ -6,8 +6,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <random>
-#include <unordered_map>
 
 #include "common/check.h"
 #include "common/units.h"
@@ -31,6 +31,8 @@ void ResectionOptions::Check() const {
   PHOTOPOSE_CHECK(max_sigma_mm > 0 && max_sigma_deg > 0, "max_sigma_mm and max_sigma_deg must be > 0");
   PHOTOPOSE_CHECK(min_sigma_px >= 0, "min_sigma_px must be >= 0");
   PHOTOPOSE_CHECK(max_iterations >= 1, "max_iterations must be >= 1");
+  PHOTOPOSE_CHECK(min_coded_with_prior >= 3 && min_coded_with_prior <= min_points,
+                  "min_coded_with_prior must be in [3, min_points]");
 }
 
 namespace {
@@ -38,31 +40,87 @@ namespace {
 using Matrix26 = Eigen::Matrix<double, 2, 6>;
 using Normalized = Eigen::Matrix<double, Eigen::Dynamic, 2>;
 
+// Why a point does not project at a pose.
+enum class Unprojectable { kNone, kBehind, kBeyondFold };
+
+Unprojectable WhyNot(const Camera& camera, const Eigen::Vector3d& X_W, const Eigen::Matrix3d& R, const Eigen::Vector3d& C) {
+  const Eigen::Vector3d X = R.transpose() * (X_W - C);
+  if (!(X.z() > 0)) return Unprojectable::kBehind;
+  Eigen::Vector2d p;
+  return camera.Project(X, &p) ? Unprojectable::kNone : Unprojectable::kBeyondFold;
+}
+
 // Σ|r|² of the collinearity residuals at W_from_P = (R, C), with the normal equations when
-// asked. False if a point is not in front of the camera (or does not project).
+// asked. False if a point does not project (behind the camera, beyond the distortion fold).
+// This loop is most of the resection's time: the opencv model is written out with scalars
+// (the same equations as Camera and ProjectWorldPoint, which the tests compare it with), and
+// only the upper triangle of JᵀJ is accumulated.
 bool Evaluate(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Eigen::Matrix3d& R,
               const Eigen::Vector3d& C, double* cost, Matrix6d* JtJ, Vector6d* Jtr) {
   double sum = 0;
-  // Upper triangle of JᵀJ accumulated by hand: this loop is most of the resection's time.
-  double h[6][6] = {}, g[6] = {};
-  Eigen::Vector2d p;
-  Matrix26 J;
-  for (Eigen::Index i = 0; i < world.rows(); ++i) {
-    if (!ProjectWorldPoint(camera, world.row(i).transpose(), R, C, &p, JtJ ? &J : nullptr)) return false;
-    const double r0 = p.x() - image_px(i, 0), r1 = p.y() - image_px(i, 1);
-    sum += r0 * r0 + r1 * r1;
+  double h[36] = {}, g[6] = {};
+  const Eigen::Index n = world.rows();
+  const bool opencv = camera.model() == CameraModel::kOpenCv;
+  const double fx = camera.param(Camera::kFx), fy = camera.param(Camera::kFy), cx = camera.param(Camera::kCx),
+               cy = camera.param(Camera::kCy), k1 = camera.param(Camera::kK1), k2 = camera.param(Camera::kK2),
+               k3 = camera.param(Camera::kK3), p1 = camera.param(Camera::kP1), p2 = camera.param(Camera::kP2),
+               fold = camera.fold_r2();
+  // Rows of Rᵀ (X_P = Rᵀ d with d = X_W − C).
+  const double r00 = R(0, 0), r10 = R(1, 0), r20 = R(2, 0), r01 = R(0, 1), r11 = R(1, 1), r21 = R(2, 1), r02 = R(0, 2),
+               r12 = R(1, 2), r22 = R(2, 2);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    const double dx = world(i, 0) - C.x(), dy = world(i, 1) - C.y(), dz = world(i, 2) - C.z();
+    double u, v, J[2][6];
+    if (opencv) {
+      const double X = r00 * dx + r10 * dy + r20 * dz, Y = r01 * dx + r11 * dy + r21 * dz, Z = r02 * dx + r12 * dy + r22 * dz;
+      if (!(Z > 0)) return false;
+      const double iz = 1 / Z, x = X * iz, y = Y * iz;
+      const double r2 = x * x + y * y;
+      if (!(r2 < fold)) return false;
+      const double a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
+      u = fx * (a * x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)) + cx;
+      v = fy * (a * y + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y) + cy;
+      if (JtJ) {
+        const double da = k1 + r2 * (2 * k2 + 3 * k3 * r2);  // ∂a/∂r²
+        const double dxx = fx * (a + 2 * x * x * da + 2 * p1 * y + 6 * p2 * x);
+        const double dxy = 2 * x * y * da + 2 * p1 * x + 2 * p2 * y;
+        const double dyx = fy * dxy, dyy = fy * (a + 2 * y * y * da + 6 * p1 * y + 2 * p2 * x);
+        const double dxy_x = fx * dxy;
+        // ∂xn/∂X_W = [Rᵀ row 0 − x·Rᵀ row 2; Rᵀ row 1 − y·Rᵀ row 2] / Z; G = ∂px/∂xn · that.
+        const double a00 = iz * (r00 - x * r02), a01 = iz * (r10 - x * r12), a02 = iz * (r20 - x * r22);
+        const double a10 = iz * (r01 - y * r02), a11 = iz * (r11 - y * r12), a12 = iz * (r21 - y * r22);
+        const double g00 = dxx * a00 + dxy_x * a10, g01 = dxx * a01 + dxy_x * a11, g02 = dxx * a02 + dxy_x * a12;
+        const double g10 = dyx * a00 + dyy * a10, g11 = dyx * a01 + dyy * a11, g12 = dyx * a02 + dyy * a12;
+        // ∂px/∂C = −G; ∂px/∂δθ = G·[d]× = (g × d)ᵀ per row.
+        J[0][0] = -g00, J[0][1] = -g01, J[0][2] = -g02;
+        J[1][0] = -g10, J[1][1] = -g11, J[1][2] = -g12;
+        J[0][3] = g01 * dz - g02 * dy, J[0][4] = g02 * dx - g00 * dz, J[0][5] = g00 * dy - g01 * dx;
+        J[1][3] = g11 * dz - g12 * dy, J[1][4] = g12 * dx - g10 * dz, J[1][5] = g10 * dy - g11 * dx;
+      }
+    } else {
+      Eigen::Vector2d p;
+      Matrix26 Jp;
+      if (!ProjectWorldPoint(camera, world.row(i).transpose(), R, C, &p, JtJ ? &Jp : nullptr)) return false;
+      u = p.x(), v = p.y();
+      if (JtJ)
+        for (int a = 0; a < 6; ++a) J[0][a] = Jp(0, a), J[1][a] = Jp(1, a);
+    }
+    const double e0 = u - image_px(i, 0), e1 = v - image_px(i, 1);
+    sum += e0 * e0 + e1 * e1;
     if (JtJ) {
+#pragma GCC unroll 6
       for (int a = 0; a < 6; ++a) {
-        const double j0 = J(0, a), j1 = J(1, a);
-        for (int b = a; b < 6; ++b) h[a][b] += j0 * J(0, b) + j1 * J(1, b);
-        g[a] += j0 * r0 + j1 * r1;
+        const double j0 = J[0][a], j1 = J[1][a];
+#pragma GCC unroll 6
+        for (int b = a; b < 6; ++b) h[a * 6 + b] += j0 * J[0][b] + j1 * J[1][b];
+        g[a] += j0 * e0 + j1 * e1;
       }
     }
   }
   if (JtJ) {
     for (int a = 0; a < 6; ++a) {
       (*Jtr)[a] = g[a];
-      for (int b = a; b < 6; ++b) (*JtJ)(a, b) = (*JtJ)(b, a) = h[a][b];
+      for (int b = a; b < 6; ++b) (*JtJ)(a, b) = (*JtJ)(b, a) = h[a * 6 + b];
     }
   }
   *cost = sum;
@@ -242,10 +300,10 @@ double RotationAngle(const Eigen::Matrix3d& a, const Eigen::Matrix3d& b) {
   return RotationVectorFromRotation(a.transpose() * b).norm();
 }
 
+// Matches in order: the code IDs first, then plain dots added by projection.
 struct Correspondences {
   std::vector<int> detection;  // index into the detections
   std::vector<int> field;      // index into the field
-  std::vector<bool> plain;     // added by projection (not by code ID)
 };
 
 }  // namespace
@@ -275,8 +333,16 @@ bool ProjectWorldPoint(const Camera& camera, const Eigen::Vector3d& X_W, const E
   return true;
 }
 
-RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
-                        int max_iterations) {
+namespace {
+
+bool Near(const Pose& a, const Pose& b, double tolerance, double scale) {
+  return (a.t - b.t).norm() <= tolerance * scale && RotationVectorFromRotation(a.R.transpose() * b.R).norm() <= tolerance;
+}
+
+// Levenberg–Marquardt from `start` until a (nearly undamped) step is below `tolerance` of the
+// distance and `tolerance` rad, or it comes within `same_tolerance` of a known solution.
+RefineResult Levenberg(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
+                       int max_iterations, double tolerance, const std::vector<RefineResult>* known, double same_tolerance) {
   RefineResult out;
   out.world_from_camera = start;
   Eigen::Matrix3d R = start.R;
@@ -286,6 +352,8 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
   Vector6d Jtr;
   if (!Evaluate(camera, world, image_px, R, C, &cost, &JtJ, &Jtr)) {
     out.in_front = false;
+    for (Eigen::Index i = 0; i < world.rows() && !out.beyond_fold; ++i)
+      out.beyond_fold = WhyNot(camera, world.row(i).transpose(), R, C) == Unprojectable::kBeyondFold;
     out.cost = HUGE_VAL;
     return out;
   }
@@ -296,9 +364,9 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
     A.diagonal() += lambda * JtJ.diagonal().cwiseMax(1e-12);
     const Vector6d step = -A.ldlt().solve(Jtr);
     if (!step.allFinite()) break;
-    // A (nearly undamped) step of 1e-9 of the distance (1 nm at 1 m) and 1e-9 rad is far below
-    // any σ: converged here, without spending an evaluation on it.
-    if (lambda < 1e-2 && step.head<3>().norm() < 1e-9 * scale && step.tail<3>().norm() < 1e-9) {
+    // A (nearly undamped) step this small (1e-9: 1 nm at 1 m) is far below any σ: converged
+    // here, without spending an evaluation on it.
+    if (lambda < 1e-2 && step.head<3>().norm() < tolerance * scale && step.tail<3>().norm() < tolerance) {
       out.converged = true;
       break;
     }
@@ -316,6 +384,11 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
         out.converged = true;
         break;
       }
+      if (known) {
+        for (size_t k = 0; k < known->size() && out.same_as < 0; ++k)
+          if (Near((*known)[k].world_from_camera, Pose(R, C), same_tolerance, scale)) out.same_as = static_cast<int>(k);
+        if (out.same_as >= 0) break;
+      }
     } else if ((lambda *= 10) > 1e12) {
       // No decrease possible from here: a minimum to numerical precision if the gradient vanishes.
       out.converged = Jtr.norm() <= 1e-9 * std::max(1.0, std::sqrt(cost)) * std::sqrt(JtJ.diagonal().maxCoeff());
@@ -326,6 +399,63 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
   out.cost = cost;
   out.normal = JtJ;
   return out;
+}
+
+}  // namespace
+
+void RefineOptions::Check() const {
+  PHOTOPOSE_CHECK(max_iterations >= 1, "max_iterations must be >= 1");
+  PHOTOPOSE_CHECK(coarse_points == 0 || coarse_points >= 6, "coarse_points must be 0 or >= 6");
+  PHOTOPOSE_CHECK(same_tolerance >= 0, "same_tolerance must be >= 0");
+}
+
+constexpr double kFinalTolerance = 1e-9, kCoarseTolerance = 1e-5;
+
+RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
+                        const RefineOptions& opt) {
+  opt.Check();
+  Pose from = start;
+  int coarse_iterations = 0;
+  const Eigen::Index n = world.rows();
+  if (opt.coarse_points > 0 && n >= 2 * opt.coarse_points) {
+    // Far from the solution the step hardly depends on how many points there are: iterate on
+    // an evenly spread subset to 1e-5 (about σ of such a subset), then finish on all points.
+    const Eigen::Index stride = n / opt.coarse_points;
+    const Eigen::Index m = (n + stride - 1) / stride;
+    FieldPoints w(m, 3);
+    ImagePoints p(m, 2);
+    for (Eigen::Index k = 0; k < m; ++k) w.row(k) = world.row(k * stride), p.row(k) = image_px.row(k * stride);
+    const RefineResult coarse = Levenberg(camera, w, p, start, opt.max_iterations, kCoarseTolerance, nullptr, 0);
+    if (coarse.in_front && coarse.converged) {
+      from = coarse.world_from_camera, coarse_iterations = coarse.iterations;
+      // The same minimum of the same subset leads to the same solution: no need to go on.
+      const double scale = std::max(1.0, (w.colwise().mean().transpose() - from.t).norm());
+      for (size_t k = 0; opt.known && k < opt.known->size(); ++k) {
+        const RefineResult& q = (*opt.known)[k];
+        if (q.has_coarse && Near(q.coarse_pose, from, 10 * opt.same_tolerance, scale)) {
+          RefineResult r = coarse;
+          r.converged = false, r.same_as = static_cast<int>(k);
+          return r;
+        }
+      }
+    }
+  }
+  RefineResult r =
+      Levenberg(camera, world, image_px, from, opt.max_iterations, kFinalTolerance, opt.known, opt.same_tolerance);
+  if (!r.in_front && coarse_iterations > 0) {  // the subset's pose puts other points behind: start over
+    r = Levenberg(camera, world, image_px, start, opt.max_iterations, kFinalTolerance, opt.known, opt.same_tolerance);
+  } else if (coarse_iterations > 0) {
+    r.iterations += coarse_iterations;
+    r.has_coarse = true, r.coarse_pose = from;
+  }
+  return r;
+}
+
+RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
+                        int max_iterations) {
+  RefineOptions opt;
+  opt.max_iterations = max_iterations;
+  return RefinePose(camera, world, image_px, start, opt);
 }
 
 // ---- initial values ----
@@ -363,14 +493,36 @@ std::vector<Pose> PlanarPoses(const FieldPoints& world, const Eigen::Matrix<doub
 
 namespace {
 
+// Coarse start for the refinements inside Resect (RefineOptions::coarse_points).
+constexpr int kCoarsePoints = 15;
+
 struct Solver {
   const Camera& camera;
   const ResectionOptions& opt;
   FieldPoints world;   // matched field points
   ImagePoints px;      // their detections
-  Normalized xn;       // undistorted detections
+  Normalized xn;       // undistorted detections (NaN where undistortion fails), see Normalize
   std::vector<int64_t> ids;
   bool planar_minimal = true;  // IPPE-4 samples (near-planar) or DLT-6
+
+  // Undistorts the detections that have none yet (only the initial values need them).
+  void Normalize() {
+    for (Eigen::Index k = xn.rows(); k < px.rows(); ++k) {
+      xn.conservativeResize(k + 1, 2);
+      Eigen::Vector2d q;
+      if (!camera.NormalizedFromPixel(px.row(k).transpose(), &q)) q.setConstant(NAN);
+      xn.row(k) = q.transpose();
+    }
+  }
+
+  RefineResult Refine(const FieldPoints& w, const ImagePoints& p, const Pose& start,
+                      const std::vector<RefineResult>* known = nullptr) const {
+    RefineOptions o;
+    o.max_iterations = opt.max_iterations;
+    o.coarse_points = kCoarsePoints;
+    o.known = known;
+    return RefinePose(camera, w, p, start, o);
+  }
 
   // MSAC score of a pose over all matches; inliers listed.
   double Score(const Pose& pose, std::vector<int>* inliers) const {
@@ -392,6 +544,7 @@ struct Solver {
     const ImagePoints p = Rows(px, sample);
     const Normalized q = Rows(xn, sample);
     std::vector<Pose> starts;
+    if (!q.allFinite()) return starts;
     if (planar_minimal) {
       starts = PlanarPoses(w, q);
     } else {
@@ -439,23 +592,37 @@ struct Solver {
   }
 
   // Alternates LM on the inliers with re-classifying every match at the threshold, until the
-  // inlier set is stable. Returns the last refinement.
+  // inlier set is stable (at most 6 rounds). Returns the refinement on the final inliers.
   RefineResult Consolidate(const Pose& start, std::vector<int>* inliers, int* lm_iterations) const {
     RefineResult r;
     r.world_from_camera = start;
-    for (int round = 0; round < 6; ++round) {
-      if (static_cast<int>(inliers->size()) < 4) break;
-      r = RefinePose(camera, Rows(world, *inliers), Rows(px, *inliers), r.world_from_camera, opt.max_iterations);
+    auto refine = [&] {
+      if (static_cast<Eigen::Index>(inliers->size()) == world.rows())
+        r = Refine(world, px, r.world_from_camera);
+      else
+        r = Refine(Rows(world, *inliers), Rows(px, *inliers), r.world_from_camera);
       *lm_iterations += r.iterations;
-      if (!r.in_front) break;
+    };
+    for (int round = 0; round < 6; ++round) {
+      if (static_cast<int>(inliers->size()) < 4) return r;
+      refine();
+      if (!r.in_front) return r;
       std::vector<int> next;
       Score(r.world_from_camera, &next);
-      if (next == *inliers) break;
+      if (next == *inliers) return r;
       *inliers = std::move(next);
     }
+    if (static_cast<int>(inliers->size()) >= 4) refine();
     return r;
   }
 };
+
+// Sorted (id, index) pairs and a lookup in them: -1 if absent.
+using IdIndex = std::vector<std::pair<int64_t, int>>;
+int Find(const IdIndex& index, int64_t id) {
+  auto it = std::lower_bound(index.begin(), index.end(), std::make_pair(id, std::numeric_limits<int>::min()));
+  return it != index.end() && it->first == id ? it->second : -1;
+}
 
 }  // namespace
 
@@ -473,30 +640,36 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   ResectionResult res;
   ResectionSummary& sum = res.summary;
 
-  std::unordered_map<int64_t, int> field_index;
-  for (Eigen::Index i = 0; i < field_ids.size(); ++i) {
-    PHOTOPOSE_CHECK(field_index.emplace(field_ids[i], static_cast<int>(i)).second, "duplicate field id ", field_ids[i]);
-  }
-  // Correspondences by code ID; an ID seen twice in the image is not trusted at all.
-  std::unordered_map<int64_t, int> seen;
-  for (Eigen::Index i = 0; i < ids.size(); ++i) {
-    if (ids[i] >= 0) ++seen[ids[i]];
-  }
+  IdIndex field_index(field_ids.size());
+  for (Eigen::Index i = 0; i < field_ids.size(); ++i) field_index[i] = {field_ids[i], static_cast<int>(i)};
+  std::sort(field_index.begin(), field_index.end());
+  for (size_t i = 1; i < field_index.size(); ++i)
+    PHOTOPOSE_CHECK(field_index[i].first != field_index[i - 1].first, "duplicate field id ", field_index[i].first);
+  // Correspondences by code ID, in the order of the detections; an ID seen twice in the image
+  // is not trusted at all.
+  std::vector<int64_t> seen;
+  for (Eigen::Index i = 0; i < ids.size(); ++i)
+    if (ids[i] >= 0) seen.push_back(ids[i]);
+  std::sort(seen.begin(), seen.end());
   Correspondences corr;
   std::vector<bool> field_used(field_ids.size(), false);
+  int n_plain_detections = 0;
   for (Eigen::Index i = 0; i < ids.size(); ++i) {
-    if (ids[i] < 0) continue;
-    auto f = field_index.find(ids[i]);
-    if (f == field_index.end()) {
+    if (ids[i] < 0) {
+      ++n_plain_detections;
+      continue;
+    }
+    const int f = Find(field_index, ids[i]);
+    const auto run = std::equal_range(seen.begin(), seen.end(), ids[i]);
+    if (f < 0) {
       ++sum.n_unknown_ids;
-    } else if (seen[ids[i]] > 1) {
+    } else if (run.second - run.first > 1) {
       if (std::find(sum.duplicate_ids.begin(), sum.duplicate_ids.end(), ids[i]) == sum.duplicate_ids.end())
         sum.duplicate_ids.push_back(ids[i]);
     } else {
       corr.detection.push_back(static_cast<int>(i));
-      corr.field.push_back(f->second);
-      corr.plain.push_back(false);
-      field_used[f->second] = true;
+      corr.field.push_back(f);
+      field_used[f] = true;
     }
   }
   sum.n_id_matches = static_cast<int>(corr.detection.size());
@@ -507,97 +680,52 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
     return res;
   };
 
-  auto build = [&](Solver* s) {
-    const int n = static_cast<int>(corr.detection.size());
-    s->world.resize(n, 3);
-    s->px.resize(n, 2);
-    s->xn.resize(n, 2);
-    s->ids.resize(n);
-    for (int k = 0; k < n; ++k) {
-      s->world.row(k) = field_xyz.row(corr.field[k]);
-      s->px.row(k) = image_px.row(corr.detection[k]);
-      s->ids[k] = field_ids[corr.field[k]];
-      Eigen::Vector2d q;
-      if (!camera.NormalizedFromPixel(image_px.row(corr.detection[k]).transpose(), &q)) q.setConstant(NAN);
-      s->xn.row(k) = q.transpose();
+  Solver solver{camera, opt, {}, {}, Normalized(0, 2), {}};
+  // Appends the correspondences not in the solver yet.
+  auto extend = [&]() {
+    const Eigen::Index old = solver.world.rows(), n = static_cast<Eigen::Index>(corr.detection.size());
+    solver.world.conservativeResize(n, 3);
+    solver.px.conservativeResize(n, 2);
+    for (Eigen::Index k = old; k < n; ++k) {
+      solver.world.row(k) = field_xyz.row(corr.field[k]);
+      solver.px.row(k) = image_px.row(corr.detection[k]);
+      solver.ids.push_back(field_ids[corr.field[k]]);
     }
   };
+  extend();
 
-  Solver solver{camera, opt, {}, {}, {}, {}};
-  build(&solver);
-  if (sum.n_id_matches < opt.min_points)
+  // Fewer codes than min_points: only plain dots matched at a prior can make up the rest.
+  const bool plain_at_prior = sum.n_id_matches < opt.min_points && prior && opt.match_plain && n_plain_detections > 0;
+  if (sum.n_id_matches < opt.min_points && !plain_at_prior)
     return refuse(internal::Concat("too few targets: ", sum.n_id_matches, " detected code(s) in the field, need ",
-                                   opt.min_points));
+                                   opt.min_points,
+                                   n_plain_detections > 0 && opt.match_plain ? " (plain dots are matched only from a prior pose)" : ""));
+  if (plain_at_prior && sum.n_id_matches < opt.min_coded_with_prior)
+    return refuse(internal::Concat("too few targets: ", sum.n_id_matches, " detected code(s) in the field; plain dots are "
+                                   "matched at a prior only with at least ", opt.min_coded_with_prior));
   const PlaneFrame plane = FitPlane(solver.world);
   solver.planar_minimal = plane.spread[2] < 0.1 * plane.spread[0];
 
-  // A first pose and its inliers: from the prior if it leads to a consistent solution; else
-  // directly from all matches (IPPE or DLT, refined) if every match agrees; else by RANSAC.
-  // Other local minima found on the way are kept for the ambiguity check below.
-  std::vector<int> inliers, all(sum.n_id_matches);
-  for (int k = 0; k < sum.n_id_matches; ++k) all[k] = k;
-  RefineResult refined;
-  std::vector<RefineResult> other_minima;  // refined on all ID matches (direct start)
-  auto consistent = [&](const RefineResult& r, const std::vector<int>& in) {
-    return r.in_front && r.converged && static_cast<int>(in.size()) >= opt.min_points &&
-           in.size() >= opt.min_inlier_fraction * sum.n_id_matches;
-  };
-  bool have = false, direct = false;
-  if (prior) {
-    inliers = all;
-    refined = solver.Consolidate(*prior, &inliers, &sum.lm_iterations);
-    have = consistent(refined, inliers);
-    if (have) sum.init = "prior";
-  }
-  for (Eigen::Index k = 0; k < solver.xn.rows() && !have; ++k)
-    if (!solver.xn.row(k).allFinite()) solver.xn.row(k).setZero();  // such points fail scoring anyway
-  if (!have) {
-    struct Minimum {
-      RefineResult r;
-      const char* from;
-    };
-    std::vector<Minimum> minima;
-    auto refine_from = [&](const Pose& start, const char* from) {
-      RefineResult r = RefinePose(camera, solver.world, solver.px, start, opt.max_iterations);
-      sum.lm_iterations += r.iterations;
-      if (r.in_front && r.converged) minima.push_back({r, from});
-    };
-    Pose dlt;
-    if (!solver.planar_minimal && DltPose(solver.world, solver.xn, &dlt)) refine_from(dlt, "dlt");
-    for (const Pose& start : PlanarPoses(solver.world, solver.xn)) refine_from(start, "ippe");
-    std::sort(minima.begin(), minima.end(), [](const Minimum& a, const Minimum& b) { return a.r.cost < b.r.cost; });
-    std::vector<int> agree;
-    if (!minima.empty() && (solver.Score(minima[0].r.world_from_camera, &agree), agree.size() == all.size())) {
-      have = direct = true, refined = minima[0].r, inliers = all, sum.init = minima[0].from;
-      for (size_t k = 1; k < minima.size(); ++k) other_minima.push_back(minima[k].r);
-    }
-  }
-  if (!have) {
-    Pose start;
-    if (!solver.Ransac(&start, &inliers, &sum.ransac_iterations))
-      return refuse("no initial pose: no sample of the matched targets gives a pose in front of the camera");
-    refined = solver.Consolidate(start, &inliers, &sum.lm_iterations);
-    sum.init = "ransac";
-  }
-  const int id_inliers = static_cast<int>(inliers.size());
-
-  // Plain dots: project the field's unused targets and accept unique, mutual nearest matches.
-  if (opt.match_plain && refined.in_front && static_cast<int>(inliers.size()) >= opt.min_points) {
-    const Eigen::Matrix3d Rt = refined.world_from_camera.R.transpose();
+  // Plain dots: project the field's unused targets at a pose and accept unique, mutual nearest
+  // matches. Returns how many were added.
+  std::vector<bool> detection_used(ids.size(), false);
+  for (int d : corr.detection) detection_used[d] = true;
+  auto match_plain = [&](const Pose& pose) {
+    const Eigen::Matrix3d Rt = pose.R.transpose();
     std::vector<int> cand_field;
     std::vector<Eigen::Vector2d> cand_px;
     for (Eigen::Index f = 0; f < field_ids.size(); ++f) {
       if (field_used[f]) continue;
       Eigen::Vector2d p;
-      if (camera.Project(Rt * (field_xyz.row(f).transpose() - refined.world_from_camera.t), &p) && p.x() > -10 &&
-          p.y() > -10 && p.x() < camera.width() + 10 && p.y() < camera.height() + 10) {
+      if (camera.Project(Rt * (field_xyz.row(f).transpose() - pose.t), &p) && p.x() > -10 && p.y() > -10 &&
+          p.x() < camera.width() + 10 && p.y() < camera.height() + 10) {
         cand_field.push_back(static_cast<int>(f));
         cand_px.push_back(p);
       }
     }
     std::vector<int> plain_det;
     for (Eigen::Index i = 0; i < ids.size(); ++i)
-      if (ids[i] < 0) plain_det.push_back(static_cast<int>(i));
+      if (ids[i] < 0 && !detection_used[i]) plain_det.push_back(static_cast<int>(i));
     const double gate = opt.plain_gate_px, far = opt.plain_gate_px * opt.plain_ambiguity_ratio;
     // Nearest and second-nearest in both directions.
     const int nc = static_cast<int>(cand_px.size()), nd = static_cast<int>(plain_det.size());
@@ -615,32 +743,127 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
         else if (d < d2c[b]) d2c[b] = d;
       }
     }
+    int added = 0;
     for (int a = 0; a < nd; ++a) {
       const int b = best_for_det[a];
       if (b < 0 || best_for_cand[b] != a || d1d[a] > gate || d2d[a] < far || d2c[b] < far) continue;
       corr.detection.push_back(plain_det[a]);
       corr.field.push_back(cand_field[b]);
-      corr.plain.push_back(true);
-      ++sum.n_plain_matches;
+      detection_used[plain_det[a]] = field_used[cand_field[b]] = true;
+      ++added;
     }
-    if (sum.n_plain_matches > 0) {
-      build(&solver);
-      for (int k = sum.n_id_matches; k < static_cast<int>(corr.detection.size()); ++k) inliers.push_back(k);
+    sum.n_plain_matches += added;
+    if (added > 0) extend();
+    return added;
+  };
+
+  // A first pose and its inliers: from the prior if it leads to a consistent solution; else
+  // directly from all matches (IPPE or DLT, refined) if every match agrees; else by RANSAC.
+  // Other local minima found on the way are kept for the ambiguity check below.
+  std::vector<int> inliers, all(sum.n_id_matches);
+  for (int k = 0; k < sum.n_id_matches; ++k) all[k] = k;
+  RefineResult refined;
+  std::vector<RefineResult> other_minima;  // refined on all ID matches (direct start)
+  auto consistent = [&](const RefineResult& r, const std::vector<int>& in) {
+    return r.in_front && r.converged && static_cast<int>(in.size()) >= opt.min_points &&
+           in.size() >= opt.min_inlier_fraction * sum.n_id_matches;
+  };
+  bool have = false, direct = false;
+  if (plain_at_prior) {
+    // The codes alone cannot give a pose: refine the prior on them (if they agree with it, a
+    // better place to project the plain dots from), match the plain dots, refine on all and
+    // match again from there. The gates below decide.
+    inliers = all;
+    RefineResult on_codes = solver.Consolidate(*prior, &inliers, &sum.lm_iterations);
+    const Pose from = on_codes.in_front && on_codes.converged && inliers == all ? on_codes.world_from_camera : *prior;
+    refined.world_from_camera = from;
+    inliers = all;
+    for (int round = 0; round < 2; ++round) {
+      const int before = static_cast<int>(corr.detection.size());
+      if (match_plain(refined.world_from_camera) == 0) break;
+      for (int k = before; k < static_cast<int>(corr.detection.size()); ++k) inliers.push_back(k);
       refined = solver.Consolidate(refined.world_from_camera, &inliers, &sum.lm_iterations);
+      if (!refined.in_front) break;
     }
+    sum.init = "prior";
+    have = true;
+  } else if (prior) {
+    inliers = all;
+    refined = solver.Consolidate(*prior, &inliers, &sum.lm_iterations);
+    have = consistent(refined, inliers);
+    if (have) sum.init = "prior";
+  }
+  if (!have) {
+    solver.Normalize();
+    // Such points fail scoring anyway; zero keeps the linear solvers finite.
+    Normalized xn0 = solver.xn;
+    for (Eigen::Index k = 0; k < xn0.rows(); ++k)
+      if (!xn0.row(k).allFinite()) xn0.row(k).setZero();
+    std::vector<std::pair<Pose, const char*>> starts;
+    Pose dlt;
+    if (!solver.planar_minimal && DltPose(solver.world, xn0, &dlt)) starts.push_back({dlt, "dlt"});
+    for (const Pose& start : PlanarPoses(solver.world, xn0)) starts.push_back({start, "ippe"});
+    // The start that fits best first; later ones stop when they run into a minimum found.
+    std::vector<double> start_cost(starts.size(), HUGE_VAL);
+    for (size_t k = 0; k < starts.size(); ++k)
+      Evaluate(camera, solver.world, solver.px, starts[k].first.R, starts[k].first.t, &start_cost[k], nullptr, nullptr);
+    std::vector<size_t> order(starts.size());
+    for (size_t k = 0; k < order.size(); ++k) order[k] = k;
+    std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return start_cost[a] < start_cost[b]; });
+    std::vector<RefineResult> minima;
+    std::vector<const char*> from;
+    for (size_t k : order) {
+      const RefineResult r = solver.Refine(solver.world, solver.px, starts[k].first, &minima);
+      sum.lm_iterations += r.iterations;
+      if (r.same_as >= 0 || !r.in_front || !r.converged) continue;
+      minima.push_back(r), from.push_back(starts[k].second);
+    }
+    size_t best = 0;
+    for (size_t k = 1; k < minima.size(); ++k)
+      if (minima[k].cost < minima[best].cost) best = k;
+    std::vector<int> agree;
+    if (!minima.empty() && (solver.Score(minima[best].world_from_camera, &agree), agree.size() == all.size())) {
+      have = direct = true, refined = minima[best], inliers = all, sum.init = from[best];
+      for (size_t k = 0; k < minima.size(); ++k)
+        if (k != best) other_minima.push_back(minima[k]);
+    }
+  }
+  if (!have) {
+    Pose start;
+    if (!solver.Ransac(&start, &inliers, &sum.ransac_iterations))
+      return refuse("no initial pose: no sample of the matched targets gives a pose in front of the camera");
+    refined = solver.Consolidate(start, &inliers, &sum.lm_iterations);
+    sum.init = "ransac";
+  }
+
+  // Plain dots at the first pose (with enough codes for it).
+  if (!plain_at_prior && opt.match_plain && refined.in_front && static_cast<int>(inliers.size()) >= opt.min_points &&
+      n_plain_detections > 0 && match_plain(refined.world_from_camera) > 0) {
+    for (int k = sum.n_id_matches; k < static_cast<int>(corr.detection.size()); ++k) inliers.push_back(k);
+    refined = solver.Consolidate(refined.world_from_camera, &inliers, &sum.lm_iterations);
   }
 
   // The result as measured, then the gates.
   const int n = static_cast<int>(inliers.size());
+  int id_inliers = 0;
+  for (int k : inliers) id_inliers += k < sum.n_id_matches;
   res.world_from_camera = refined.world_from_camera;
   res.n_points = n;
   std::vector<bool> is_inlier(corr.detection.size(), false);
   for (int k : inliers) is_inlier[k] = true;
   for (size_t k = 0; k < corr.detection.size(); ++k) {
     (is_inlier[k] ? res.used_ids : res.outlier_ids).push_back(solver.ids[k]);
+    if (!is_inlier[k])
+      sum.n_beyond_fold += WhyNot(camera, solver.world.row(k).transpose(), refined.world_from_camera.R,
+                                  refined.world_from_camera.t) == Unprojectable::kBeyondFold;
   }
-  const FieldPoints w = Rows(solver.world, inliers);
-  const ImagePoints p = Rows(solver.px, inliers);
+  const std::string fold_note =
+      sum.n_beyond_fold > 0 ? internal::Concat("; ", sum.n_beyond_fold, " matched target(s) lie beyond the lens "
+                                               "distortion's fold there (no valid image point)")
+                            : std::string();
+  const bool all_used = n == static_cast<int>(corr.detection.size());
+  const FieldPoints w = all_used ? solver.world : Rows(solver.world, inliers);
+  const ImagePoints p = all_used ? solver.px : Rows(solver.px, inliers);
   res.residuals_px.resize(n, 2);
   if (refined.in_front) {
     const Eigen::Matrix3d Rt = refined.world_from_camera.R.transpose();
@@ -653,18 +876,23 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   }
 
   if (n < opt.min_points)
-    return refuse(internal::Concat("too few targets: ", n, " consistent, need ", opt.min_points));
+    return refuse(internal::Concat("too few targets: ", n, " consistent, need ", opt.min_points,
+                                   plain_at_prior ? internal::Concat(" (", sum.n_id_matches, " code(s) and ",
+                                                                     sum.n_plain_matches, " plain dot(s) matched at the prior)")
+                                                  : std::string(),
+                                   fold_note));
+  if (refined.beyond_fold) return refuse("the solution puts targets beyond the lens distortion's fold (no valid image point)");
   if (!refined.in_front) return refuse("the solution puts targets behind the camera");
   if (!refined.converged) return refuse("the pose refinement did not converge");
-  if (id_inliers < opt.min_inlier_fraction * sum.n_id_matches)
+  if (id_inliers < opt.min_inlier_fraction * sum.n_id_matches || (plain_at_prior && id_inliers < opt.min_coded_with_prior))
     return refuse(internal::Concat("only ", id_inliers, " of ", sum.n_id_matches,
-                                   " ID-matched targets agree on one pose (wrong field or wrong IDs?)"));
+                                   " ID-matched targets agree on one pose (wrong field, wrong IDs or a wrong prior?)"));
 
   // Geometry of the used image points: a line, or a small patch of the image.
   {
     const Eigen::RowVector2d mean = p.colwise().mean();
     const ImagePoints c = p.rowwise() - mean;
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig(c.transpose() * c);
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig(c.transpose() * c, Eigen::EigenvaluesOnly);
     sum.line_ratio = std::sqrt(std::max(0.0, eig.eigenvalues()[0]) / std::max(1e-300, eig.eigenvalues()[1]));
     const Eigen::RowVector2d lo = p.colwise().minCoeff(), hi = p.colwise().maxCoeff();
     sum.coverage = (hi - lo).prod() / (static_cast<double>(camera.width()) * camera.height());
@@ -674,7 +902,7 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   const double s2 = std::max(refined.cost / dof, opt.min_sigma_px * opt.min_sigma_px);
   const Vector6d d = refined.normal.diagonal().cwiseMax(1e-300).cwiseSqrt().cwiseInverse();
   const Matrix6d corr_normal = d.asDiagonal() * refined.normal * d.asDiagonal();
-  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(corr_normal);
+  Eigen::SelfAdjointEigenSolver<Matrix6d> eig(corr_normal, Eigen::EigenvaluesOnly);
   sum.condition = eig.eigenvalues()[0] > 0 ? eig.eigenvalues()[5] / eig.eigenvalues()[0] : HUGE_VAL;
   Matrix6d cov_C_theta = Matrix6d::Zero();
   if (std::isfinite(sum.condition)) {
@@ -686,7 +914,7 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   // A second minimum: other local minima, or both planar (IPPE) solutions from the used points,
   // refined on the used points; a distinct one that fits nearly as well means the data cannot
   // tell the (mirror) poses apart. The IPPE start nearest the solution (< 2°) is its own
-  // basin and is skipped.
+  // basin and is skipped; a refinement that runs into the solution is not distinct either.
   {
     // Minima of the direct start are still minima for the used points if those did not change.
     std::vector<RefineResult> alternatives;
@@ -696,6 +924,7 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
       else starts.push_back(m.world_from_camera);
     }
     if (!direct) {
+      solver.Normalize();
       const Normalized q = Rows(solver.xn, inliers);
       std::vector<Pose> ippe = q.allFinite() ? PlanarPoses(w, q) : std::vector<Pose>();
       auto angle_to_best = [&](const Pose& a) { return RotationAngle(a.R, refined.world_from_camera.R); };
@@ -703,7 +932,12 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
       if (!ippe.empty() && angle_to_best(ippe[0]) < RadFromDeg(2)) ippe.erase(ippe.begin());
       starts.insert(starts.end(), ippe.begin(), ippe.end());
     }
-    for (const Pose& start : starts) alternatives.push_back(RefinePose(camera, w, p, start, opt.max_iterations));
+    // `refined` came from the same points, in the same order (Consolidate, or all matches).
+    const std::vector<RefineResult> solution = {refined};
+    for (const Pose& start : starts) {
+      const RefineResult a = solver.Refine(w, p, start, &solution);
+      if (a.same_as < 0) alternatives.push_back(a);
+    }
     const double dist = std::max(1.0, (w.colwise().mean().transpose() - refined.world_from_camera.t).norm());
     for (const RefineResult& a : alternatives) {
       const bool distinct = (a.world_from_camera.t - refined.world_from_camera.t).norm() > 1e-5 * dist ||

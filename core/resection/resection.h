@@ -31,6 +31,7 @@ struct ResectionOptions {
   double ransac_confidence = 0.999;
   unsigned ransac_seed = 1;
   bool match_plain = true;            // add plain dots by projection after a first pose
+  int min_coded_with_prior = 3;       // fewer than min_points codes: plain dots at a prior need this many agreeing
   double plain_gate_px = 5.0;         // a plain dot matches the projection nearest to it within this...
   double plain_ambiguity_ratio = 2.0;  // ...if the next candidate either way is this much farther
   double ambiguity_rms_ratio = 1.5;   // a distinct second minimum fitting this well -> ambiguous
@@ -49,6 +50,7 @@ struct ResectionSummary {
   int n_id_matches = 0;           // detections whose code ID is in the field
   int n_plain_matches = 0;        // plain dots added by projection
   int n_unknown_ids = 0;          // decoded IDs not in the field
+  int n_beyond_fold = 0;          // rejected matches that lie beyond the distortion fold at the solution
   std::vector<int64_t> duplicate_ids;  // IDs detected more than once (not used)
   int ransac_iterations = 0;
   int lm_iterations = 0;
@@ -90,8 +92,26 @@ struct RefineResult {
   double cost = 0;        // Σ|r|² px²
   int iterations = 0;
   bool converged = false;
-  bool in_front = true;   // every point has Z > 0 in P at the solution
+  bool in_front = true;   // every point projects at the start (Z > 0 in P, inside the distortion fold)
+  bool beyond_fold = false;  // not in_front because a point lies beyond the distortion fold
+  int same_as = -1;       // index of the known refinement this one ran into (RefineOptions::known)
+  bool has_coarse = false;  // a coarse phase ran and converged to coarse_pose (RefineOptions::coarse_points)
+  Pose coarse_pose;
   Matrix6d normal = Matrix6d::Zero();  // JᵀJ at the solution, parameters (C, δθ_W)
+};
+
+struct RefineOptions {
+  int max_iterations = 50;
+  // With at least twice this many points, iterate first on about this many evenly spread
+  // ones (by index) to 1e-5 of the distance, and finish on all; 0: always all points.
+  int coarse_points = 0;
+  // Earlier refinements of the same points: stop as soon as the iterate is within
+  // same_tolerance (of the distance, and rad) of one's solution, or the coarse phase ends
+  // within 10× that of its coarse pose (the same minimum of the same subset), reporting its
+  // index in RefineResult::same_as.
+  const std::vector<RefineResult>* known = nullptr;
+  double same_tolerance = 1e-5;
+  void Check() const;
 };
 
 // Pixel of field point X_W at W_from_P = (R, C) and, optionally, its analytic Jacobian w.r.t.
@@ -103,6 +123,8 @@ bool ProjectWorldPoint(const Camera& camera, const Eigen::Vector3d& X_W, const E
 // parameters (camera position C in W, and a rotation increment applied in W: R ← exp(δθ)·R).
 RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
                         int max_iterations = 50);
+RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
+                        const RefineOptions& options);
 
 // Initial poses from normalised image coordinates without a prior: the two planar (IPPE)
 // solutions from the points' best-fit plane. Returns 0, 1 or 2 poses (W_from_P).

@@ -140,6 +140,40 @@ TEST(Resection, RefinementConvergesFromPerturbedStart) {
   ExpectPoseNear(r.world_from_camera, s.W_from_P, 0.2, 0.01);
 }
 
+// The refinement's normal equations (written out for the opencv model) are Σ JᵀJ and Σ Jᵀr of
+// ProjectWorldPoint's Jacobians; the coarse start and the same-solution stop give the same pose.
+TEST(Resection, NormalEquationsMatchProjectWorldPoint) {
+  const Scene s = MakeScene(3, 1100, 0.05);
+  FieldPoints w(s.ids.size(), 3);
+  for (Eigen::Index i = 0; i < s.ids.size(); ++i) w.row(i) = s.field.row((s.ids[i] - 100) / 7);
+  const Camera cam = TestCamera();
+  const Pose start(RotationFromRotationVector(Eigen::Vector3d(0.03, -0.02, 0.05)) * s.W_from_P.R,
+                   s.W_from_P.t + Eigen::Vector3d(20, -10, 30));
+  const RefineResult r = RefinePose(cam, w, s.px, start, 50);
+  Matrix6d H = Matrix6d::Zero();
+  double cost = 0;
+  for (Eigen::Index i = 0; i < w.rows(); ++i) {
+    Eigen::Vector2d p;
+    Eigen::Matrix<double, 2, 6> J;
+    ASSERT_TRUE(ProjectWorldPoint(cam, w.row(i).transpose(), r.world_from_camera.R, r.world_from_camera.t, &p, &J));
+    H += J.transpose() * J;
+    cost += (p - s.px.row(i).transpose()).squaredNorm();
+  }
+  EXPECT_LT((H - r.normal).norm(), 1e-9 * H.norm());
+  EXPECT_NEAR(cost, r.cost, 1e-9 * cost);
+
+  RefineOptions o;
+  o.coarse_points = 10;
+  const RefineResult c = RefinePose(cam, w, s.px, start, o);
+  ASSERT_TRUE(c.converged && c.has_coarse);
+  ExpectPoseNear(c.world_from_camera, r.world_from_camera, 1e-5, 1e-6);
+  const std::vector<RefineResult> known = {c};
+  o.known = &known;
+  const RefineResult again = RefinePose(cam, w, s.px, start, o);
+  EXPECT_EQ(again.same_as, 0);
+  EXPECT_FALSE(again.converged);
+}
+
 TEST(Resection, TooFewPointsRefused) {
   Scene s = MakeScene(4);
   const ResectionResult r = Resect(s.ids.head(5), s.px.topRows(5), TestCamera(), s.field_ids, s.field, std::nullopt);

@@ -124,6 +124,8 @@ class Camera:
     def intrinsic_names(self) -> list[str]: ...
     @property
     def focal_px(self) -> float: ...
+    @property
+    def fold_r2(self) -> float: ...
     def project(self, points_P: npt.ArrayLike) -> Array: ...
     def project_jacobian(self, point_P: npt.ArrayLike) -> Optional[tuple[Array, Array, Array]]: ...
     def distort(self, normalized: npt.ArrayLike) -> Array: ...
@@ -139,6 +141,7 @@ class ResectionOptions:
     ransac_confidence: float
     ransac_seed: int
     match_plain: bool
+    min_coded_with_prior: int
     plain_gate_px: float
     plain_ambiguity_ratio: float
     ambiguity_rms_ratio: float
@@ -157,6 +160,7 @@ class ResectionSummary:
     n_id_matches: int
     n_plain_matches: int
     n_unknown_ids: int
+    n_beyond_fold: int
     duplicate_ids: list[int]
     ransac_iterations: int
     lm_iterations: int
