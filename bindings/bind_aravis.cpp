@@ -26,8 +26,9 @@ py::dict StatsDict(const Stats& s) {
 
 py::dict InfoDict(const Info& i) {
   py::dict d;
-  d["vendor"] = i.vendor, d["model"] = i.model, d["serial"] = i.serial, d["pixel_format"] = i.pixel_format;
-  d["trigger"] = i.trigger, d["width"] = i.width, d["height"] = i.height, d["x"] = i.x, d["y"] = i.y;
+  d["address"] = i.address, d["vendor"] = i.vendor, d["model"] = i.model, d["serial"] = i.serial, d["pixel_format"] = i.pixel_format;
+  d["trigger"] = i.trigger, d["trigger_edge"] = i.trigger_edge, d["heartbeat_timeout_ms"] = i.heartbeat_timeout_ms;
+  d["width"] = i.width, d["height"] = i.height, d["x"] = i.x, d["y"] = i.y;
   d["packet_size"] = i.packet_size, d["exposure_us"] = i.exposure_us, d["gain"] = i.gain;
   d["frame_rate_hz"] = i.frame_rate_hz, d["payload_bytes"] = i.payload_bytes;
   return d;
@@ -59,14 +60,20 @@ PHOTOPOSE_BINDING(aravis, 60) {
       .def_readonly("handed_ns", &Frame::handed_ns)
       .def_property_readonly("image", &Image, "uint8/uint16 array viewing the buffer (no copy), or None");
 
-  py::class_<Camera>(m, "AravisCamera", "GigE Vision camera opened by IP address (never discovered).")
-      .def(py::init([](const std::string& address, const std::string& serial, const std::string& interface_address,
+  py::class_<Camera>(m, "AravisCamera", "GigE Vision camera opened by IP address, or by serial number in an explicit discovery scope.")
+      .def(py::init([](const std::string& address, const std::string& serial,
+                       const std::vector<std::string>& discovery_addresses, const std::string& discovery_interface,
+                       double discovery_timeout_s, const std::string& interface_address,
                        const std::string& pixel_format, const py::object& exposure_us, const py::object& gain,
                        const py::object& frame_rate_hz, const std::vector<int>& roi, int packet_size,
                        const std::string& trigger, const std::string& trigger_line, const std::string& trigger_edge,
-                       int n_buffers, double reconnect_min_s, double reconnect_max_s) {
+                       int n_buffers, double reconnect_min_s, double reconnect_max_s, double link_timeout_s,
+                       int heartbeat_timeout_ms) {
              Options o;
              o.address = address, o.serial = serial, o.interface_address = interface_address;
+             o.discovery_addresses = discovery_addresses, o.discovery_interface = discovery_interface;
+             o.discovery_timeout_s = discovery_timeout_s;
+             o.link_timeout_s = link_timeout_s, o.heartbeat_timeout_ms = heartbeat_timeout_ms;
              o.pixel_format = pixel_format;
              o.exposure_us = OptionalNumber(exposure_us), o.gain = OptionalNumber(gain);
              o.frame_rate_hz = OptionalNumber(frame_rate_hz);
@@ -80,11 +87,14 @@ PHOTOPOSE_BINDING(aravis, 60) {
              o.n_buffers = n_buffers, o.reconnect_min_s = reconnect_min_s, o.reconnect_max_s = reconnect_max_s;
              return std::make_unique<Camera>(o);
            }),
-           py::kw_only(), py::arg("address"), py::arg("serial") = "", py::arg("interface_address") = "",
+           py::kw_only(), py::arg("address") = "", py::arg("serial") = "",
+           py::arg("discovery_addresses") = std::vector<std::string>{}, py::arg("discovery_interface") = "",
+           py::arg("discovery_timeout_s") = 1.0, py::arg("interface_address") = "",
            py::arg("pixel_format") = "Mono8", py::arg("exposure_us") = py::none(), py::arg("gain") = py::none(),
            py::arg("frame_rate_hz") = py::none(), py::arg("roi") = std::vector<int>{}, py::arg("packet_size") = 0,
            py::arg("trigger") = "software", py::arg("trigger_line") = "Line0", py::arg("trigger_edge") = "rising",
-           py::arg("n_buffers") = 8, py::arg("reconnect_min_s") = 0.2, py::arg("reconnect_max_s") = 5.0)
+           py::arg("n_buffers") = 8, py::arg("reconnect_min_s") = 0.2, py::arg("reconnect_max_s") = 5.0,
+           py::arg("link_timeout_s") = 0.3, py::arg("heartbeat_timeout_ms") = 0)
       .def("open", &Camera::Open, py::call_guard<py::gil_scoped_release>())
       .def("close", &Camera::Close, py::call_guard<py::gil_scoped_release>())
       .def("grab", &Camera::Grab, py::arg("timeout_s"), py::call_guard<py::gil_scoped_release>(),
@@ -98,5 +108,6 @@ PHOTOPOSE_BINDING(aravis, 60) {
         }
         return InfoDict(info);
       })
-      .def_property_readonly("connected", &Camera::connected);
+      .def_property_readonly("connected", &Camera::connected)
+      .def_property_readonly("address", &Camera::address, "the address in use (found by discovery when opened by serial)");
 }

@@ -2,6 +2,8 @@
 #include <gtest/gtest.h>
 
 #include <stdexcept>
+#include <string>
+#include <vector>
 
 #include "aravis/gvcp.h"
 #include "aravis/options.h"
@@ -75,18 +77,78 @@ TEST(AravisBackoff, DoublesUpToTheCapAndResets) {
   EXPECT_DOUBLE_EQ(b.NextDelay(), 0.2);
 }
 
-TEST(Gvcp, DiscoveryCommandAndAck) {
+// A DISCOVERY_ACK as a camera sends it: header, then the 0xF8 bytes of bootstrap registers.
+std::vector<uint8_t> Ack(uint16_t id, const std::string& serial) {
+  std::vector<uint8_t> a(8 + 0xF8, 0);
+  const uint8_t header[8] = {0x00, 0x00, 0x00, 0x03, 0x00, 0xf8, static_cast<uint8_t>(id >> 8), static_cast<uint8_t>(id)};
+  std::copy(header, header + 8, a.begin());
+  uint8_t* p = a.data() + 8;
+  const uint8_t mac[6] = {0x00, 0x30, 0x53, 0x1a, 0x2b, 0x3c};
+  std::copy(mac, mac + 6, p + 0x0A);
+  const uint8_t ip[4] = {192, 168, 10, 20};
+  std::copy(ip, ip + 4, p + 0x24);
+  auto put = [&](size_t offset, const std::string& text) { std::copy(text.begin(), text.end(), p + offset); };
+  put(0x48, "Basler"), put(0x68, "acA2440-20gm"), put(0xD8, serial), put(0xE8, "cell-7-left");
+  return a;
+}
+
+TEST(Gvcp, DiscoveryCommand) {
   auto cmd = GvcpDiscoveryCommand(0x1234);
   const uint8_t expected[8] = {0x42, 0x01, 0x00, 0x02, 0x00, 0x00, 0x12, 0x34};
   for (int i = 0; i < 8; ++i) EXPECT_EQ(cmd[i], expected[i]) << i;
-  const uint8_t ack[12] = {0x00, 0x00, 0x00, 0x03, 0x00, 0xf8, 0x12, 0x34, 0, 0, 0, 0};
-  EXPECT_TRUE(IsGvcpDiscoveryAck(ack, sizeof ack, 0x1234));
-  EXPECT_FALSE(IsGvcpDiscoveryAck(ack, sizeof ack, 0x1235));  // another request's answer
-  EXPECT_FALSE(IsGvcpDiscoveryAck(ack, 7, 0x1234));            // truncated
-  uint8_t refused[12];
-  std::copy(ack, ack + 12, refused);
-  refused[1] = 0x01;  // a status other than success
-  EXPECT_FALSE(IsGvcpDiscoveryAck(refused, sizeof refused, 0x1234));
-  refused[1] = 0x00, refused[3] = 0x81;  // a READREG_ACK is not a discovery answer
-  EXPECT_FALSE(IsGvcpDiscoveryAck(refused, sizeof refused, 0x1234));
+}
+
+TEST(Gvcp, DiscoveryAckGivesTheCamerasIdentity) {
+  auto ack = Ack(0x1234, "22012345");
+  auto parsed = ParseGvcpDiscoveryAck(ack.data(), ack.size(), 0x1234);
+  ASSERT_TRUE(parsed.has_value());
+  EXPECT_EQ(parsed->address, "192.168.10.20");
+  EXPECT_EQ(parsed->mac, "00:30:53:1a:2b:3c");
+  EXPECT_EQ(parsed->vendor, "Basler");
+  EXPECT_EQ(parsed->model, "acA2440-20gm");
+  EXPECT_EQ(parsed->serial, "22012345");
+  EXPECT_EQ(parsed->user_name, "cell-7-left");
+  // A serial filling its whole 16-byte field has no terminating NUL.
+  auto full = Ack(0x1234, "ABCDEFGHIJKLMNOP");
+  EXPECT_EQ(ParseGvcpDiscoveryAck(full.data(), full.size(), 0x1234)->serial, "ABCDEFGHIJKLMNOP");
+}
+
+TEST(Gvcp, OtherPacketsAreNotDiscoveryAnswers) {
+  auto ack = Ack(0x1234, "S1");
+  EXPECT_FALSE(ParseGvcpDiscoveryAck(ack.data(), ack.size(), 0x1235));  // another request's answer
+  EXPECT_FALSE(ParseGvcpDiscoveryAck(ack.data(), ack.size() - 1, 0x1234));  // truncated
+  EXPECT_FALSE(ParseGvcpDiscoveryAck(ack.data(), 7, 0x1234));
+  auto bad = ack;
+  bad[1] = 0x01;  // a status other than success
+  EXPECT_FALSE(ParseGvcpDiscoveryAck(bad.data(), bad.size(), 0x1234));
+  bad = ack, bad[3] = 0x81;  // a READREG_ACK
+  EXPECT_FALSE(ParseGvcpDiscoveryAck(bad.data(), bad.size(), 0x1234));
+  bad = ack, bad[5] = 0x10;  // length field shorter than the registers
+  EXPECT_FALSE(ParseGvcpDiscoveryAck(bad.data(), bad.size(), 0x1234));
+}
+
+TEST(AravisOptions, OpeningBySerialNeedsAnExplicitDiscoveryScope) {
+  auto message = [](auto change) {
+    Options o;
+    change(o);
+    try {
+      o.Check();
+    } catch (const std::invalid_argument& e) {
+      return std::string(e.what());
+    }
+    return std::string();
+  };
+  EXPECT_NE(message([](Options& o) { o.serial = "S1"; }).find("never broadcasts on every interface"), std::string::npos);
+  EXPECT_EQ(message([](Options& o) { o.serial = "S1", o.discovery_interface = "192.168.10.1"; }), "");
+  EXPECT_EQ(message([](Options& o) { o.serial = "S1", o.discovery_addresses = {"192.168.10.20", "192.168.10.21"}; }), "");
+  EXPECT_NE(message([](Options& o) { o.serial = "S1", o.discovery_addresses = {"cam1"}; }).find("discovery_addresses"),
+            std::string::npos);
+  EXPECT_NE(message([](Options& o) { o.address = "192.168.10.20", o.discovery_interface = "192.168.10.1"; })
+                .find("only when opening by serial"),
+            std::string::npos);
+  EXPECT_NE(message([](Options& o) { o.address = "127.0.0.1", o.link_timeout_s = 0; }).find("link_timeout_s"),
+            std::string::npos);
+  EXPECT_NE(message([](Options& o) { o.address = "127.0.0.1", o.heartbeat_timeout_ms = 500; }).find("heartbeat_timeout_ms"),
+            std::string::npos);
+  EXPECT_NE(message([](Options&) {}).find("address or serial"), std::string::npos);
 }

@@ -5,8 +5,10 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <future>
 #include <thread>
 
 #include "aravis/gvcp.h"
@@ -15,7 +17,12 @@
 namespace photopose::aravis {
 namespace {
 
-constexpr int kProbeTimeoutMs = 300;
+// GigE Vision bootstrap register: heartbeat timeout in ms.
+constexpr uint32_t kHeartbeatTimeoutRegister = 0x0938;
+// A wait for a frame is cut in slices this long to notice Aravis's control-lost signal.
+constexpr double kWaitSliceS = 0.05;
+
+int Ms(double s) { return static_cast<int>(std::lround(s * 1000)); }
 
 double NowS() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
@@ -88,25 +95,25 @@ Buffer::~Buffer() {
 
 // ---------------------------------------------------------------- Device
 
-Device::Device(const Options& o) {
-  std::string local = o.interface_address.empty() ? RoutedInterface(o.address) : o.interface_address;
+Device::Device(const Options& o, const std::string& address) {
+  std::string local = o.interface_address.empty() ? RoutedInterface(address) : o.interface_address;
   GInetAddress* interface_address = g_inet_address_new_from_string(local.c_str());
-  GInetAddress* device_address = g_inet_address_new_from_string(o.address.c_str());
+  GInetAddress* device_address = g_inet_address_new_from_string(address.c_str());
   GError* error = nullptr;
   device_ = arv_gv_device_new(interface_address, device_address, &error);
   g_object_unref(interface_address);
   g_object_unref(device_address);
-  ThrowIf(error, "cannot open camera at " + o.address);
-  if (device_ == nullptr) throw LinkError("cannot open camera at " + o.address);
+  ThrowIf(error, "cannot open camera at " + address);
+  if (device_ == nullptr) throw LinkError("cannot open camera at " + address);
   g_signal_connect(device_, "control-lost", G_CALLBACK(&Device::OnControlLost), this);
   camera_ = arv_camera_new_with_device(device_, &error);
   if (error != nullptr) {
     g_object_unref(device_);
     device_ = nullptr;
-    ThrowIf(error, "camera at " + o.address);
+    ThrowIf(error, "camera at " + address);
   }
   try {
-    Apply(o);
+    Apply(o, address);
   } catch (...) {
     g_object_unref(camera_);
     g_object_unref(device_);
@@ -122,7 +129,7 @@ Device::~Device() {
 
 void Device::OnControlLost(ArvDevice*, void* self) { static_cast<Device*>(self)->control_lost_ = true; }
 
-void Device::Apply(const Options& o) {
+void Device::Apply(const Options& o, const std::string& address) {
   GError* error = nullptr;
   // Refuse values outside the camera's limits instead of writing them anyway (Aravis's default).
   arv_camera_set_range_check_policy(camera_, ARV_RANGE_CHECK_POLICY_ENABLE);
@@ -130,8 +137,12 @@ void Device::Apply(const Options& o) {
     const char* serial = arv_camera_get_device_serial_number(camera_, &error);
     ThrowIf(error, "reading the serial number");
     if (serial == nullptr || o.serial != serial)
-      throw std::invalid_argument("the camera at " + o.address + " has serial number '" + (serial ? serial : "") +
+      throw std::invalid_argument("the camera at " + address + " has serial number '" + (serial ? serial : "") +
                                   "', not '" + o.serial + "'");
+  }
+  if (o.heartbeat_timeout_ms > 0) {
+    arv_device_write_register(device_, kHeartbeatTimeoutRegister, static_cast<guint32>(o.heartbeat_timeout_ms), &error);
+    RefuseIf(error, "heartbeat_timeout_ms");
   }
   arv_camera_set_acquisition_mode(camera_, ARV_ACQUISITION_MODE_CONTINUOUS, &error);
   ThrowIf(error, "setting continuous acquisition");
@@ -226,7 +237,13 @@ Info Device::ReadInfo() {
   if (info.trigger == "On") {
     info.trigger = text(arv_camera_get_trigger_source(camera_, &error));
     if (error) g_clear_error(&error);
+    info.trigger_edge = text(arv_camera_get_string(camera_, "TriggerActivation", &error));
+    if (error) g_clear_error(&error);
   }
+  guint32 heartbeat_ms = 0;
+  if (arv_device_read_register(device_, kHeartbeatTimeoutRegister, &heartbeat_ms, &error))
+    info.heartbeat_timeout_ms = static_cast<int>(heartbeat_ms);
+  if (error) g_clear_error(&error);
   return info;
 }
 
@@ -270,14 +287,21 @@ Stats Stream::ReadStats() const {
 // ---------------------------------------------------------------- Camera
 
 Camera::Camera(Options options)
-    : options_(std::move(options)), backoff_(options_.reconnect_min_s, options_.reconnect_max_s) {
+    : options_(std::move(options)), address_(options_.address),
+      backoff_(options_.reconnect_min_s, options_.reconnect_max_s) {
   options_.Check();
+}
+
+std::string Camera::Name() const {
+  if (options_.address.empty())
+    return "camera with serial " + options_.serial + (address_.empty() ? "" : " (at " + address_ + ")");
+  return "camera at " + options_.address;
 }
 
 Camera::~Camera() { Disconnect(); }
 
 void Camera::Open() {
-  if (!connected()) Connect();
+  if (!connected()) Connect(options_.address.empty() ? options_.discovery_timeout_s : options_.link_timeout_s);
 }
 
 void Camera::Close() {
@@ -285,10 +309,28 @@ void Camera::Close() {
   lost_reason_.clear();
 }
 
-void Camera::Connect() {
-  if (!GvcpAnswers(options_.address, kProbeTimeoutMs))
-    throw LinkError("no camera answers at " + options_.address + " (GVCP discovery, unicast)");
-  auto device = std::make_unique<Device>(options_);
+void Camera::Connect(double answer_s) {
+  if (options_.address.empty()) {
+    std::vector<DiscoveryAck> found;
+    try {
+      found = GvcpDiscover({options_.discovery_addresses, options_.discovery_interface}, Ms(answer_s), options_.serial);
+    } catch (const std::invalid_argument& e) {
+      if (counts_.lost == 0) throw;  // a wrong setting, at open
+      throw LinkError(e.what());     // the interface went away meanwhile
+    }
+    std::string match, seen;
+    for (const auto& f : found) {
+      if (f.serial == options_.serial) match = f.address;
+      seen += (seen.empty() ? "" : ", ") + f.serial + " at " + f.address;
+    }
+    if (match.empty())
+      throw LinkError("no camera with serial " + options_.serial + " answers GVCP discovery" +
+                      (seen.empty() ? "" : " (found: " + seen + ")"));
+    address_ = match;
+  } else if (!GvcpAnswers(address_, Ms(answer_s))) {
+    throw LinkError("no camera answers at " + address_ + " (GVCP discovery, unicast)");
+  }
+  auto device = std::make_shared<Device>(options_, address_);
   auto stream = std::make_unique<Stream>(*device, options_.n_buffers);
   device->StartAcquisition();
   device_ = std::move(device);
@@ -297,7 +339,7 @@ void Camera::Connect() {
 
 void Camera::Disconnect(bool camera_gone) {
   if (stream_) past_ += stream_->ReadStats();
-  if (camera_gone) {
+  if (camera_gone) {  // a trigger thread may still hold the device: it is freed by whichever ends last
     std::thread([stream = std::move(stream_), device = std::move(device_)]() mutable {
       stream.reset();
       device.reset();
@@ -314,7 +356,7 @@ void Camera::Lost(const std::string& why) {
   ++counts_.lost;
   Disconnect(/*camera_gone=*/true);
   next_attempt_s_ = NowS() + backoff_.NextDelay();
-  throw LinkError("camera at " + options_.address + " lost: " + why);
+  throw LinkError(Name() + " lost: " + why);
 }
 
 void Camera::Reconnect(double deadline_s) {
@@ -322,7 +364,8 @@ void Camera::Reconnect(double deadline_s) {
     double now = NowS();
     if (now >= next_attempt_s_) {
       try {
-        Connect();
+        Connect(std::min(options_.address.empty() ? options_.discovery_timeout_s : options_.link_timeout_s,
+                         std::max(deadline_s - now, 0.01)));
         ++counts_.reconnects;
         backoff_.Reset();
         lost_reason_.clear();
@@ -336,7 +379,7 @@ void Camera::Reconnect(double deadline_s) {
     std::this_thread::sleep_for(std::chrono::duration<double>(next_attempt_s_ - now));
   }
   if (!connected())
-    throw LinkError("camera at " + options_.address + " lost" + (lost_reason_.empty() ? "" : " (" + lost_reason_ + ")") +
+    throw LinkError(Name() + " lost" + (lost_reason_.empty() ? "" : " (" + lost_reason_ + ")") +
                     ": reconnecting, " + std::to_string(backoff_.attempts()) + " attempt(s) so far");
 }
 
@@ -344,7 +387,7 @@ Frame Camera::Grab(double timeout_s) {
   PHOTOPOSE_CHECK(timeout_s > 0, "timeout_s must be > 0");
   double deadline = NowS() + timeout_s;
   if (!connected()) {
-    if (lost_reason_.empty() && counts_.lost == 0) throw LinkError("camera at " + options_.address + " is not open");
+    if (lost_reason_.empty() && counts_.lost == 0) throw LinkError(Name() + " is not open");
     Reconnect(deadline);
   }
   if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
@@ -354,18 +397,19 @@ Frame Camera::Grab(double timeout_s) {
       ++counts_.stale_dropped;
       stream_->Push(stale);
     }
-    try {
-      device_->SoftwareTrigger();
-    } catch (const LinkError& e) {
-      Lost(e.what());
-    }
+    Trigger();
   }
-  double left = std::max(deadline - NowS(), 0.001);
-  ArvBuffer* buffer = stream_->Pop(static_cast<uint64_t>(left * 1e6));
+  ArvBuffer* buffer = nullptr;
+  for (;;) {
+    double left = deadline - NowS();
+    buffer = stream_->Pop(static_cast<uint64_t>(std::clamp(std::min(left, kWaitSliceS), 0.001, 1.0) * 1e6));
+    if (buffer != nullptr || left <= kWaitSliceS) break;
+    if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
+  }
   Frame frame;
   if (buffer == nullptr) {
     ++counts_.grab_timeouts;
-    if (device_->control_lost() || !GvcpAnswers(options_.address, kProbeTimeoutMs))
+    if (device_->control_lost() || !GvcpAnswers(address_, Ms(options_.link_timeout_s)))
       Lost("no answer on the control channel");
     frame.status = FrameStatus::kTimeout;
     return frame;
@@ -405,9 +449,31 @@ Stats Camera::ReadStats() const {
   return st;
 }
 
+void Camera::Trigger() {
+  // Aravis retries an unacknowledged command for ~2.5 s and lets nobody shorten that, so the
+  // trigger runs on its own thread, which keeps the device alive if it outlasts this grab.
+  auto done = std::make_shared<std::promise<std::string>>();
+  std::future<std::string> result = done->get_future();
+  std::thread([device = device_, done] {
+    try {
+      device->SoftwareTrigger();
+      done->set_value("");
+    } catch (const LinkError& e) {
+      done->set_value(e.what());
+    }
+  }).detach();
+  auto link_timeout = std::chrono::duration<double>(options_.link_timeout_s);
+  if (result.wait_for(link_timeout) != std::future_status::ready && !GvcpAnswers(address_, Ms(options_.link_timeout_s)))
+    Lost("software trigger not acknowledged within link_timeout_s, and no answer to a unicast discovery");
+  std::string error = result.get();  // the camera answers: Aravis's retry will get through
+  if (!error.empty()) Lost(error);
+}
+
 Info Camera::ReadInfo() {
-  if (!connected()) throw LinkError("camera at " + options_.address + " is not connected");
-  return device_->ReadInfo();
+  if (!connected()) throw LinkError(Name() + " is not connected");
+  Info info = device_->ReadInfo();
+  info.address = address_;
+  return info;
 }
 
 }  // namespace photopose::aravis

@@ -1,8 +1,9 @@
 #pragma once
 // GigE Vision camera on libaravis-0.8: a Device (control channel: settings, triggers,
 // link state) and a Stream (GVSP receiver with a pool of buffers), composed by Camera,
-// which also reconnects after the link is lost. Cameras are opened by IP address only:
-// discovery broadcasts on every interface and is never used.
+// which also reconnects after the link is lost. Cameras are opened by IP address, or by
+// serial number through this driver's own GVCP discovery in an explicit scope (gvcp.h):
+// Aravis's discovery, which broadcasts on every interface, is never used.
 //
 // Not thread-safe: one thread grabs; frames (Buffer) may be released from any thread.
 
@@ -41,8 +42,8 @@ struct Stats {
 
 // The camera's settings as read back after applying Options.
 struct Info {
-  std::string vendor, model, serial, pixel_format, trigger;
-  int width = 0, height = 0, x = 0, y = 0, packet_size = 0;
+  std::string address, vendor, model, serial, pixel_format, trigger, trigger_edge;
+  int width = 0, height = 0, x = 0, y = 0, packet_size = 0, heartbeat_timeout_ms = 0;
   double exposure_us = 0, gain = 0, frame_rate_hz = 0;
   int64_t payload_bytes = 0;
 };
@@ -80,7 +81,8 @@ struct Frame {
 // Control channel: opens the device by address, applies settings, watches the link.
 class Device {
  public:
-  explicit Device(const Options& options);  // throws LinkError, std::invalid_argument
+  // Opens the camera at `address` (throws LinkError, std::invalid_argument).
+  Device(const Options& options, const std::string& address);
   ~Device();
   Device(const Device&) = delete;
   Device& operator=(const Device&) = delete;
@@ -92,7 +94,7 @@ class Device {
   Info ReadInfo();
 
  private:
-  void Apply(const Options& options);
+  void Apply(const Options& options, const std::string& address);
   static void OnControlLost(ArvDevice* device, void* self);
   ArvDevice* device_ = nullptr;
   ArvCamera* camera_ = nullptr;
@@ -123,21 +125,32 @@ class Camera {
   // Issues a software trigger in software mode, then waits for the frame. Frames that are
   // not complete come back without a buffer. Throws LinkError when the link is found lost,
   // and while it is down (each call within timeout_s tries to reconnect, with back-off).
+  // Finding the loss is bounded: a trigger not acknowledged within link_timeout_s, or no frame
+  // within timeout_s, is followed by a unicast discovery waiting link_timeout_s; Aravis's
+  // control-lost signal (heartbeat) ends a wait at once.
   Frame Grab(double timeout_s);
   Stats ReadStats() const;
   Info ReadInfo();
   bool connected() const { return device_ != nullptr; }
   const Options& options() const { return options_; }
+  // The address in use: the configured one, or the one discovery found for the serial.
+  const std::string& address() const { return address_; }
 
  private:
-  void Connect();
+  // Finds the camera (by address, or by serial through discovery) waiting up to answer_s for
+  // its answer, then opens it; throws LinkError when it does not answer.
+  void Connect(double answer_s);
+  // Issues the software trigger, bounded: see Grab.
+  void Trigger();
+  std::string Name() const;
   // With `camera_gone`, the teardown runs on a detached thread: Aravis then waits out its GVCP
   // retries (stopping the stream channel, leaving control), seconds a grab should not block.
   void Disconnect(bool camera_gone = false);
   [[noreturn]] void Lost(const std::string& why);
   void Reconnect(double deadline_s);
   Options options_;
-  std::unique_ptr<Device> device_;
+  std::string address_;
+  std::shared_ptr<Device> device_;  // shared with a software trigger still waiting for its ack
   std::unique_ptr<Stream> stream_;
   Stats past_;     // of streams already closed
   Stats counts_;   // this driver's own counters

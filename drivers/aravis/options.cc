@@ -21,8 +21,22 @@ int BytesPerPixel(const std::string& pixel_format) {
 }
 
 void Options::Check() const {
-  PHOTOPOSE_CHECK(IsIpv4(address), "address must be the camera's IPv4 address (cameras are not discovered), got '",
-                  address, "'");
+  if (address.empty()) {
+    PHOTOPOSE_CHECK(!serial.empty(), "address or serial is required (the camera's IPv4 address or serial number)");
+    PHOTOPOSE_CHECK(!discovery_addresses.empty() || !discovery_interface.empty(),
+                    "opening by serial needs discovery_addresses (unicast) or discovery_interface (broadcast on that "
+                    "interface only): photopose never broadcasts on every interface");
+  } else {
+    PHOTOPOSE_CHECK(IsIpv4(address), "address must be the camera's IPv4 address, got '", address, "'");
+    PHOTOPOSE_CHECK(discovery_addresses.empty() && discovery_interface.empty(),
+                    "discovery_addresses and discovery_interface apply only when opening by serial (without address)");
+  }
+  for (const std::string& a : discovery_addresses)
+    PHOTOPOSE_CHECK(IsIpv4(a), "discovery_addresses must be IPv4 addresses, got '", a, "'");
+  PHOTOPOSE_CHECK(discovery_interface.empty() || IsIpv4(discovery_interface),
+                  "discovery_interface must be a local IPv4 address, got '", discovery_interface, "'");
+  PHOTOPOSE_CHECK(discovery_timeout_s > 0 && discovery_timeout_s <= 10, "discovery_timeout_s must be in (0, 10], got ",
+                  discovery_timeout_s);
   PHOTOPOSE_CHECK(interface_address.empty() || IsIpv4(interface_address),
                   "interface_address must be an IPv4 address, got '", interface_address, "'");
   BytesPerPixel(pixel_format);
@@ -38,6 +52,10 @@ void Options::Check() const {
   PHOTOPOSE_CHECK(n_buffers >= 2 && n_buffers <= 256, "n_buffers must be 2..256, got ", n_buffers);
   PHOTOPOSE_CHECK(reconnect_min_s > 0 && reconnect_max_s >= reconnect_min_s,
                   "reconnect delays must satisfy 0 < reconnect_min_s <= reconnect_max_s");
+  PHOTOPOSE_CHECK(link_timeout_s >= 0.01 && link_timeout_s <= 5, "link_timeout_s must be 0.01..5 s, got ", link_timeout_s);
+  // Aravis 0.8 sends a heartbeat every second: a shorter camera timeout would drop control.
+  PHOTOPOSE_CHECK(heartbeat_timeout_ms == 0 || (heartbeat_timeout_ms >= 1500 && heartbeat_timeout_ms <= 600000),
+                  "heartbeat_timeout_ms must be 1500..600000 (or 0 to keep the camera's), got ", heartbeat_timeout_ms);
 }
 
 TriggerMode ParseTriggerMode(const std::string& name) {

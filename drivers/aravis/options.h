@@ -7,6 +7,7 @@
 #include <cstdint>
 #include <limits>
 #include <string>
+#include <vector>
 
 namespace photopose::aravis {
 
@@ -20,8 +21,15 @@ struct Roi {
 };
 
 struct Options {
-  std::string address;            // the camera's IPv4 address; cameras are never discovered
-  std::string serial;             // if set, the camera at `address` must report this serial number
+  // The camera: by IPv4 `address` (then a set `serial` must match), or by `serial` alone, found
+  // by GVCP discovery in a scope given explicitly: unicast to `discovery_addresses` and/or one
+  // broadcast out of the interface with local address `discovery_interface`. Never broadcast
+  // on every interface (Aravis's discovery does).
+  std::string address;
+  std::string serial;
+  std::vector<std::string> discovery_addresses;
+  std::string discovery_interface;
+  double discovery_timeout_s = 1.0;  // wait for discovery answers (stops once the serial answered)
   std::string interface_address;  // local IPv4 address facing the camera; "" = the routed one
   std::string pixel_format = "Mono8";  // Mono8, Mono12 or Mono16 (12 bits come in 16-bit words)
   double exposure_us = std::numeric_limits<double>::quiet_NaN();  // NaN keeps the camera's value
@@ -35,6 +43,12 @@ struct Options {
   int n_buffers = 8;  // buffers in the stream's pool (frames held by the caller count)
   double reconnect_min_s = 0.2;  // first delay between reconnect attempts, doubled each time
   double reconnect_max_s = 5.0;  // longest delay between attempts
+  // A control command not acknowledged within this is checked with a unicast discovery
+  // waiting as long again; no answer means the camera is lost. Also the reconnect probe's wait.
+  double link_timeout_s = 0.3;
+  // Written to the camera's heartbeat timeout register (bootstrap 0x0938); 0 keeps the camera's.
+  // How long a camera whose controller vanished stays locked to it (refusing a new controller).
+  int heartbeat_timeout_ms = 0;
 
   // Throws std::invalid_argument naming the first bad setting.
   void Check() const;

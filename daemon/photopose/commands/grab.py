@@ -5,6 +5,9 @@ new cell.
 
 ADDR is the camera's IPv4 address (aravis), a glob of PNG/TIFF files (files), or for the mock
 a pose `x,y,z,omega,phi,kappa` (mm, degrees) of the camera over the mock's sample field.
+An aravis camera can instead be found by `--serial SN` with a discovery scope: unicast to
+`--discovery-addresses A,B` and/or one broadcast out of the interface `--discovery-interface
+LOCAL_IP` (never a broadcast on every interface).
 """
 
 from __future__ import annotations
@@ -18,7 +21,10 @@ from photopose.errors import InputError
 def register(sub) -> None:
     p = sub.add_parser("grab", help="grab frames from a camera (or files, or the mock) and print stream statistics")
     p.add_argument("--driver", choices=("aravis", "files", "mock"), required=True)
-    p.add_argument("--address", required=True, help="camera IPv4 address (aravis), file glob (files), or pose (mock)")
+    p.add_argument("--address", help="camera IPv4 address (aravis), file glob (files), or pose (mock)")
+    p.add_argument("--serial", help="(aravis) the camera's serial number: checked at --address, or found by discovery")
+    p.add_argument("--discovery-addresses", metavar="A,B", help="(aravis, with --serial) unicast discovery to these addresses")
+    p.add_argument("--discovery-interface", metavar="LOCAL_IP", help="(aravis, with --serial) one broadcast discovery out of this interface")
     p.add_argument("--count", type=int, default=1, help="frames to grab (default 1)")
     p.add_argument("--out", metavar="DIR", help="save good frames there as frame_NNNNNN.png")
     p.add_argument("--exposure-us", type=float, help="exposure time (aravis)")
@@ -37,7 +43,8 @@ def _settings(args) -> dict:
         return {"glob": args.address}
     if args.driver == "mock":
         return _mock_settings(args.address)
-    s = {"address": args.address, "exposure_us": args.exposure_us, "gain": args.gain, "pixel_format": args.pixel_format,
+    s = {"address": args.address, "serial": args.serial, "discovery_addresses": args.discovery_addresses,
+         "discovery_interface": args.discovery_interface, "exposure_us": args.exposure_us, "gain": args.gain, "pixel_format": args.pixel_format,
          "trigger": args.trigger, "packet_size": args.packet_size, "roi": args.roi}
     return {k: v for k, v in s.items() if v is not None}
 
@@ -65,8 +72,12 @@ def run(args) -> int:
         raise InputError(None, f"--count must be at least 1, got {args.count}")
     if args.timeout_s <= 0:
         raise InputError(None, f"--timeout-s must be > 0, got {args.timeout_s}")
-    if args.driver != "aravis" and any(v is not None for v in (args.exposure_us, args.gain, args.pixel_format, args.trigger, args.packet_size, args.roi)):
-        raise InputError(None, f"camera settings (--exposure-us, --gain, ...) apply to --driver aravis only, not {args.driver}")
+    camera_only = (args.serial, args.discovery_addresses, args.discovery_interface, args.exposure_us, args.gain, args.pixel_format, args.trigger, args.packet_size, args.roi)
+    if args.driver != "aravis" and any(v is not None for v in camera_only):
+        raise InputError(None, f"camera settings (--serial, --exposure-us, --gain, ...) apply to --driver aravis only, not {args.driver}")
+    if args.address is None and not (args.driver == "aravis" and args.serial):
+        raise InputError(None, "--address is required" + (" (or --serial with a discovery scope)" if args.driver == "aravis" else ""))
+    where = args.address or f"serial {args.serial}"
     if args.out:
         os.makedirs(args.out, exist_ok=True)
     try:
@@ -97,15 +108,15 @@ def run(args) -> int:
             frame.release()
         stats = source.stats()
     except CameraError as e:
-        raise InputError(None, f"{args.driver} source at {args.address}: {e}") from None
+        raise InputError(None, f"{args.driver} source at {where}: {e}") from None
     finally:
         source.close()
     elapsed = time.monotonic() - start
 
     good = sum(f["status"] == "ok" for f in frames)
-    data = {"driver": args.driver, "address": args.address, "requested": args.count, "ok": good, "elapsed_s": elapsed,
+    data = {"driver": args.driver, "address": info.get("address", args.address), "requested": args.count, "ok": good, "elapsed_s": elapsed,
             "frames": frames, "stats": stats, "camera": info}
-    lines = [f"{args.driver} {args.address}: {good}/{args.count} frames ok in {elapsed:.2f} s"]
+    lines = [f"{args.driver} {where}: {good}/{args.count} frames ok in {elapsed:.2f} s"]
     if info:
         lines.append("  camera: " + ", ".join(f"{k}={v}" for k, v in info.items()))
     for f in frames:

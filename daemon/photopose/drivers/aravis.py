@@ -1,7 +1,9 @@
 """The ``aravis`` frame source: a GigE Vision camera through the C++ driver (drivers/aravis/).
 
-The camera is opened by its IPv4 address, never by discovery (which broadcasts on every
-interface). Images view the driver's buffers without a copy; see ``Frame``.
+The camera is opened by its IPv4 address, or by its serial number through GVCP discovery in a
+scope given explicitly (unicast to ``discovery_addresses``, or one broadcast out of the
+``discovery_interface`` only), never by Aravis's discovery, which broadcasts on every
+interface. Images view the driver's buffers without a copy; see ``Frame``.
 """
 
 from __future__ import annotations
@@ -10,6 +12,14 @@ import math
 from typing import Any
 
 from photopose.drivers.camera import _REQUIRED, CameraError, Frame, FrameSource, _positive
+
+
+def _addresses(kind: str, name: str, value: Any) -> list[str]:
+    if isinstance(value, str):
+        value = [v.strip() for v in value.split(",") if v.strip()]
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ValueError(f"{kind} source: setting '{name}' must be a list of IPv4 addresses, got {value!r}")
+    return list(value)
 
 
 def _roi(kind: str, name: str, value: Any) -> list[int]:
@@ -27,8 +37,11 @@ def _roi(kind: str, name: str, value: Any) -> list[int]:
 class AravisSource(FrameSource):
     kind = "aravis"
     SETTINGS = {
-        "address": (str, _REQUIRED),  # the camera's IPv4 address
-        "serial": (str, ""),  # if given, the camera must report this serial number
+        "address": (str, ""),  # the camera's IPv4 address; or give serial and a discovery scope
+        "serial": (str, ""),  # with address: the camera must report it; without: found by discovery
+        "discovery_addresses": (_addresses, None),  # unicast discovery to these addresses
+        "discovery_interface": (str, ""),  # local IPv4 address: one broadcast out of that interface
+        "discovery_timeout_s": (_positive, 1.0),
         "interface_address": (str, ""),  # local address facing the camera; "" = routed
         "pixel_format": (("Mono8", "Mono12", "Mono16"), "Mono8"),
         "exposure_us": (_positive, None),
@@ -42,6 +55,8 @@ class AravisSource(FrameSource):
         "n_buffers": (int, 8),
         "reconnect_min_s": (_positive, 0.2),
         "reconnect_max_s": (_positive, 5.0),
+        "link_timeout_s": (_positive, 0.3),  # unacknowledged trigger -> probe -> lost
+        "heartbeat_timeout_ms": (int, 0),  # written to the camera; 0 keeps the camera's
     }
 
     def __init__(self, **settings: Any):
