@@ -1,6 +1,7 @@
 """The aravis source against the mock GigE Vision camera (mocks/gige_camera/) over real
 GVCP/GVSP on loopback. Runs only inside the loopback-only network namespace of `make test`
-(tools/isolated): nothing here may reach a real network."""
+(tools/isolated), checked both by its marker and by no interface but lo being up: discovery
+broadcasts, and nothing here may reach a real network."""
 
 from __future__ import annotations
 
@@ -17,7 +18,28 @@ from photopose.drivers.camera import CameraError, open_source
 from photopose.imageio import write_image
 from photopose_mocks.gige_camera import MockGigECamera
 
-pytestmark = pytest.mark.skipif(os.environ.get("PHOTOPOSE_ISOLATED") != "1", reason="GigE Vision tests run only in tools/isolated (loopback-only)")
+
+def _interfaces_up() -> list[str]:
+    """Names of this network namespace's interfaces that are up (SIOCGIFFLAGS; /sys/class/net
+    would show the namespace sysfs was mounted in, not this one)."""
+    import fcntl
+    import socket
+    import struct
+
+    up = []
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for _, name in socket.if_nameindex():
+            request = struct.pack("16sH14x", name.encode(), 0)
+            flags = struct.unpack("16sH14x", fcntl.ioctl(s.fileno(), 0x8913, request))[1]  # SIOCGIFFLAGS
+            if flags & 0x1:  # IFF_UP
+                up.append(name)
+    return up
+
+
+pytestmark = pytest.mark.skipif(
+    os.environ.get("PHOTOPOSE_ISOLATED") != "1" or _interfaces_up() != ["lo"],
+    reason="GigE Vision tests run only in tools/isolated, where only loopback is up",
+)
 
 ADDRESS = "127.0.0.1"
 
@@ -219,7 +241,8 @@ def test_hardware_line_trigger_waits_without_losing_the_link(served):
         with pytest.raises(ValueError, match="trigger_line Line7"):
             open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line7").open()
     with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
-        assert src.info()["trigger"] == "Line0"
+        info = src.info()  # read back from the camera's registers over GVCP
+        assert info["trigger"] == "Line0" and info["trigger_edge"] == "RisingEdge"
         import threading
 
         ticks, done = [0], threading.Event()
@@ -239,3 +262,132 @@ def test_hardware_line_trigger_waits_without_losing_the_link(served):
         assert frame.status == "timeout" and frame.image is None
         assert ticks[0] > 50
         assert src.stats()["connected"] and src.stats()["lost"] == 0
+
+
+def test_open_by_serial_with_unicast_discovery(served, second_loopback_address):
+    paths, images = served
+    with MockGigECamera(paths[:1], serial="LEFT"), MockGigECamera(paths[1:2], address=second_loopback_address, serial="RIGHT"):
+        scope = {"discovery_addresses": [ADDRESS, second_loopback_address]}
+        with open_source("aravis", serial="RIGHT", **scope) as right, open_source("aravis", serial="LEFT", **scope) as left:
+            assert right.info()["address"] == second_loopback_address and right.info()["serial"] == "RIGHT"
+            assert left.info()["address"] == ADDRESS
+            assert which(right.grab(2.0).image, images) == 1 and which(left.grab(2.0).image, images) == 0
+        with pytest.raises(CameraError, match=r"no camera with serial NOPE .*found: .*RIGHT at 127.0.0.2"):
+            open_source("aravis", serial="NOPE", discovery_timeout_s=0.3, **scope).open()
+
+
+def test_open_by_serial_with_a_broadcast_on_one_interface(served, second_loopback_address):
+    paths, images = served
+    with MockGigECamera(paths[:1], serial="LEFT"), MockGigECamera(paths[1:2], address=second_loopback_address, serial="RIGHT"):
+        with open_source("aravis", serial="RIGHT", discovery_interface=ADDRESS) as src:
+            assert src.info()["address"] == second_loopback_address
+            assert which(src.grab(2.0).image, images) == 1
+    with pytest.raises(ValueError, match="discovery_interface 10.254.0.1: no local interface"):
+        open_source("aravis", serial="RIGHT", discovery_interface="10.254.0.1").open()
+    with pytest.raises(ValueError, match="never broadcasts on every interface"):
+        open_source("aravis", serial="RIGHT")
+
+
+def test_camera_opened_by_serial_recovers_after_a_restart(served):
+    paths, images = served
+    camera = MockGigECamera(paths, serial="CELL7").start()
+    try:
+        with open_source("aravis", serial="CELL7", discovery_addresses=[ADDRESS], discovery_timeout_s=0.3,
+                         reconnect_min_s=0.1, reconnect_max_s=0.3) as src:
+            assert src.grab(2.0).ok
+            camera.kill()
+            with pytest.raises(CameraError, match="serial CELL7.*lost"):
+                for _ in range(3):
+                    src.grab(1.0)
+            camera.start()
+            good = []
+            for _ in range(20):
+                try:
+                    frame = src.grab(1.0)
+                except CameraError:
+                    continue
+                if frame.ok:
+                    good.append(which(frame.image, images))
+                    break
+            assert good and good[0] >= 0
+            assert src.stats()["reconnects"] == 1
+    finally:
+        camera.stop()
+
+
+@pytest.mark.parametrize("trigger", ["software", "free_run"])
+def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
+    """Loose bounds, not a benchmark: before, an unacknowledged software trigger alone took
+    Aravis's ~2.5 s of GVCP retries."""
+    paths, images = served
+    camera = MockGigECamera(paths).start()
+    try:
+        with open_source("aravis", address=ADDRESS, trigger=trigger, link_timeout_s=0.2, reconnect_min_s=0.1) as src:
+            assert all(src.grab(2.0).ok for _ in range(2))
+            camera.kill()
+            t = time.monotonic()
+            with pytest.raises(CameraError, match="lost"):
+                for _ in range(10):
+                    src.grab(1.0)  # a frame still in flight may arrive first
+            elapsed = time.monotonic() - t
+            # software: trigger unacknowledged for 0.2 s, then the probe; free run: the 1 s grab
+            # timeout, then the probe (answered at once by ICMP on loopback, else 0.2 s).
+            assert elapsed < (1.5 if trigger == "software" else 2.5), elapsed
+            assert src.stats()["lost"] == 1
+    finally:
+        camera.stop()
+
+
+def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_path):
+    """12-bit content in 16-bit words (what a Mono12 camera sends unpacked), served as Mono16."""
+    import json
+
+    import photopose
+    from photopose.imageio import read_image
+
+    truth = json.loads((samples / "truth.json").read_text())["images"][0]
+    image8 = read_image(samples / truth["image"])
+    rng = np.random.default_rng(12)
+    image12 = (image8.astype(np.uint16) << 4) | rng.integers(0, 16, image8.shape, dtype=np.uint16)
+    write_image(tmp_path / "frame12.png", image12)
+    with MockGigECamera([tmp_path / "frame12.png"]), open_source("aravis", address=ADDRESS, pixel_format="Mono16", packet_size=8000) as src:
+        assert src.info()["pixel_format"] == "Mono16"
+        frame = src.grab(3.0)
+        assert frame.ok and frame.image.dtype == np.uint16 and frame.image.shape == image8.shape
+        np.testing.assert_array_equal(frame.image, image12)
+        det = photopose.detect(frame.image, bits=14)
+        frame.release()
+    coded = {t["id"]: (t["x"], t["y"]) for t in truth["targets"] if t["coded"]}
+    found = {int(i): xy for i, xy in zip(det.ids, det.xy) if i in coded}
+    assert len(found) >= 0.9 * len(coded)
+    errors = [np.hypot(*(found[i] - np.array(coded[i]))) for i in found]
+    assert np.median(errors) < 0.03 and max(errors) < 0.1
+
+
+def test_mono12_is_refused_by_a_camera_without_it(served):
+    paths, _ = served
+    with MockGigECamera(paths), pytest.raises(ValueError, match="pixel_format Mono12"):
+        open_source("aravis", address=ADDRESS, pixel_format="Mono12").open()
+
+
+def test_heartbeat_timeout_is_written_and_aravis_heartbeat_keeps_control(served):
+    paths, images = served
+    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, heartbeat_timeout_ms=1500) as src:
+        assert src.info()["heartbeat_timeout_ms"] == 1500  # read back over GVCP
+        time.sleep(2.5)  # longer than the camera's timeout: only Aravis's 1 s heartbeat keeps control
+        frame = src.grab(2.0)
+        assert frame.ok and which(frame.image, images) >= 0
+        assert src.stats()["lost"] == 0
+
+
+def test_grab_cli_opens_by_serial(served):
+    paths, _ = served
+    with MockGigECamera(paths, serial="CELL7"):
+        r = run_cli("grab", "--driver", "aravis", "--serial", "CELL7", "--discovery-addresses", ADDRESS, "--count", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["ok"] == 2 and data["address"] == ADDRESS and data["camera"]["serial"] == "CELL7"
+    r = run_cli("grab", "--driver", "aravis", "--count", "1")
+    assert r.returncode == 2 and "--address is required (or --serial" in r.stderr
+    r = run_cli("grab", "--driver", "aravis", "--serial", "CELL7")
+    assert r.returncode == 2 and "never broadcasts on every interface" in r.stderr
