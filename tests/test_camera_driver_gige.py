@@ -242,7 +242,7 @@ def test_hardware_line_trigger_waits_without_losing_the_link(served):
             open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line7").open()
     with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
         info = src.info()  # read back from the camera's registers over GVCP
-        assert info["trigger"] == "Line0" and info["trigger_edge"] == "RisingEdge"
+        assert (info["trigger"], info["trigger_selector"], info["trigger_edge"]) == ("Line0", "FrameStart", "RisingEdge")
         import threading
 
         ticks, done = [0], threading.Event()

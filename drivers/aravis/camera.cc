@@ -239,6 +239,8 @@ Info Device::ReadInfo() {
     if (error) g_clear_error(&error);
     info.trigger_edge = text(arv_camera_get_string(camera_, "TriggerActivation", &error));
     if (error) g_clear_error(&error);
+    info.trigger_selector = text(arv_camera_get_string(camera_, "TriggerSelector", &error));
+    if (error) g_clear_error(&error);
   }
   guint32 heartbeat_ms = 0;
   if (arv_device_read_register(device_, kHeartbeatTimeoutRegister, &heartbeat_ms, &error))

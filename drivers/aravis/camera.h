@@ -42,7 +42,7 @@ struct Stats {
 
 // The camera's settings as read back after applying Options.
 struct Info {
-  std::string address, vendor, model, serial, pixel_format, trigger, trigger_edge;
+  std::string address, vendor, model, serial, pixel_format, trigger, trigger_selector, trigger_edge;
   int width = 0, height = 0, x = 0, y = 0, packet_size = 0, heartbeat_timeout_ms = 0;
   double exposure_us = 0, gain = 0, frame_rate_hz = 0;
   int64_t payload_bytes = 0;

@@ -63,6 +63,9 @@ class AravisSource(FrameSource):
         super().__init__(**settings)
         from photopose import _core
 
+        if not self.settings["address"] and not self.settings["serial"]:
+            raise ValueError(f"{self.kind} source: setting 'address' is required (or 'serial' with discovery_addresses or discovery_interface)")
+
         s = {k: v for k, v in self.settings.items() if v is not None}
         self._link_error = _core.AravisLinkError
         self._camera = _core.AravisCamera(**s)  # checks the settings (ValueError)
