@@ -17,18 +17,22 @@ TEST(AravisOptions, DefaultsNeedOnlyAnAddress) {
   EXPECT_NO_THROW(o.Check());
 }
 
+// Check()'s message for options changed by `change` from `start`; "" if accepted.
+template <typename Change>
+std::string CheckMessage(Change change, Options start = {}) {
+  change(start);
+  try {
+    start.Check();
+  } catch (const std::invalid_argument& e) {
+    return e.what();
+  }
+  return "";
+}
+
 TEST(AravisOptions, RejectsBadSettingsByName) {
-  auto message = [](auto change) {
-    Options o;
-    o.address = "127.0.0.1";
-    change(o);
-    try {
-      o.Check();
-    } catch (const std::invalid_argument& e) {
-      return std::string(e.what());
-    }
-    return std::string();
-  };
+  Options by_address;
+  by_address.address = "127.0.0.1";
+  auto message = [&](auto change) { return CheckMessage(change, by_address); };
   EXPECT_NE(message([](Options& o) { o.address = "camera-1"; }).find("address"), std::string::npos);
   EXPECT_NE(message([](Options& o) { o.pixel_format = "RGB8"; }).find("pixel_format"), std::string::npos);
   EXPECT_NE(message([](Options& o) { o.exposure_us = 0; }).find("exposure_us"), std::string::npos);
@@ -128,16 +132,7 @@ TEST(Gvcp, OtherPacketsAreNotDiscoveryAnswers) {
 }
 
 TEST(AravisOptions, OpeningBySerialNeedsAnExplicitDiscoveryScope) {
-  auto message = [](auto change) {
-    Options o;
-    change(o);
-    try {
-      o.Check();
-    } catch (const std::invalid_argument& e) {
-      return std::string(e.what());
-    }
-    return std::string();
-  };
+  auto message = [](auto change) { return CheckMessage(change); };
   EXPECT_NE(message([](Options& o) { o.serial = "S1"; }).find("never broadcasts on every interface"), std::string::npos);
   EXPECT_EQ(message([](Options& o) { o.serial = "S1", o.discovery_interface = "192.168.10.1"; }), "");
   EXPECT_EQ(message([](Options& o) { o.serial = "S1", o.discovery_addresses = {"192.168.10.20", "192.168.10.21"}; }), "");
