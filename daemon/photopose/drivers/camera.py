@@ -1,7 +1,8 @@
 """Frame sources: the camera interface the daemon depends on, and its three sources.
 
 - ``aravis``: a GigE Vision camera through libaravis (C++ driver in drivers/aravis/),
-  opened by IP address, never by discovery.
+  opened by IP address, or by serial number through discovery in a scope given explicitly
+  (never Aravis's discovery, which broadcasts on every interface).
 - ``files``: replays PNG/TIFF frames from a glob, one per grab, looping (a recorded session).
 - ``mock``: renders frames of a target field from a pose given with ``set_pose``.
 
