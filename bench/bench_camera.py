@@ -8,7 +8,10 @@ Prints frames per second, and per-frame latencies with medians and p99:
   (the binding's cost, zero copy);
 - the same with a copying hand-off (`image.copy()`), the peer this zero-copy path is
   measured against (same run, ratio printed);
-- trigger round trip: a software-trigger grab call, trigger to image.
+- trigger round trip: a software-trigger grab call, trigger to image;
+- loss and recovery: the mock camera killed (SIGKILL) while grabbing, time until a grab
+  raises CameraError, then restarted, time until the first good frame again (medians over
+  several kills, software trigger and free run).
 
 Run inside the loopback-only namespace: `make bench`, or `tools/isolated .venv/bin/python bench/bench_camera.py`.
 """
@@ -64,10 +67,44 @@ def run(source, n: int, copy: bool):
     return {"fps": delivered / elapsed, "arrival": lat_arrival, "driver": lat_driver, "call": calls, "statuses": statuses}
 
 
+def lost_and_recovered(files, trigger: str, kills: int):
+    """Seconds from kill to CameraError and from restart to the first good frame, per kill."""
+    from photopose.drivers.camera import CameraError, open_source
+    from photopose_mocks.gige_camera import MockGigECamera
+
+    lost, back = [], []
+    camera = MockGigECamera(files).start()
+    try:
+        with open_source("aravis", address=camera.address, trigger=trigger, reconnect_min_s=0.05, reconnect_max_s=0.2) as src:
+            for _ in range(kills):
+                while not src.grab(5.0).ok:
+                    pass
+                camera.kill()
+                t = time.perf_counter()
+                try:
+                    while True:
+                        src.grab(1.0).release()
+                except CameraError:
+                    lost.append(time.perf_counter() - t)
+                camera.start()
+                t = time.perf_counter()
+                while True:
+                    try:
+                        if src.grab(1.0).ok:
+                            back.append(time.perf_counter() - t)
+                            break
+                    except CameraError:
+                        pass
+    finally:
+        camera.stop()
+    return lost, back
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--packet-size", type=int, default=8192)
+    ap.add_argument("--kills", type=int, default=5, help="camera kills per trigger mode for loss/recovery")
     args = ap.parse_args()
     if os.environ.get("PHOTOPOSE_ISOLATED") != "1":
         print("bench_camera: run inside tools/isolated (loopback-only network namespace)", file=sys.stderr)
@@ -94,6 +131,7 @@ def main() -> int:
                 result = run(src, args.frames, copy)
                 result["stats"] = src.stats()
             rows.append((label, result))
+        recovery = {trigger: lost_and_recovered(files, trigger, args.kills) for trigger in ("software", "free_run")}
 
     w, h = info["width"], info["height"]
     print(f"camera acquisition, {w}x{h} {info['pixel_format']} ({w * h / 1e6:.1f} MP), GVSP packet {info['packet_size']} B, "
@@ -111,6 +149,11 @@ def main() -> int:
         s = r["stats"]
         print(f"  {label}: completed {s['completed']}, failures {s['failures']}, missing packets {s['missing_packets']}, "
               f"resent {s['resent_packets']}, underruns {s['underruns']}, incomplete {s['incomplete']}")
+    print(f"camera killed while grabbing (link_timeout_s 0.3, grab timeout 1 s), {args.kills} kills per mode, seconds:")
+    print(f"{'trigger':<10} | {'kill -> CameraError':>22} | {'restart -> good frame':>22}")
+    print(f"{'':<10} | {'median':>10} {'max':>11} | {'median':>10} {'max':>11}")
+    for trigger, (lost, back) in recovery.items():
+        print(f"{trigger:<10} | {percentile(lost, 50):10.3f} {max(lost):11.3f} | {percentile(back, 50):10.3f} {max(back):11.3f}")
     return 0
 
 
