@@ -35,7 +35,7 @@ port = 1502
 def test_valid_config_with_defaults_and_paths_relative_to_the_file(tmp_path):
     path = write_cell(tmp_path)
     cfg = config.parse(open(path).read(), path)
-    assert cfg.plc == {"host": "127.0.0.1", "port": 1502, "unit": 1, "word_order": "ABCD", "command_base": 0,
+    assert cfg.plc == {"mode": "client", "host": "127.0.0.1", "bind": "127.0.0.1", "port": 1502, "unit": 1, "word_order": "ABCD", "command_base": 0,
                        "result_base": 100, "poll_ms": 20, "timeout_ms": 500}
     assert cfg.calibration["camera"] == str(tmp_path / "camera.json")
     assert cfg.calibration["bits"] == 14 and cfg.daemon["mode"] == "request"

@@ -80,14 +80,17 @@ def test_request_answered_once_values_before_ack(arun):
         await asyncio.sleep(0.1)  # more polls of the same id answer nothing
 
     d = arun(run_with(plc, source, m, body))
-    # Every header write with a new ack id comes right after the values write; each id once.
-    header_writes = [(i, w) for i, (a, w) in enumerate(plc.writes) if a == 100]
+    # Every status write with a new ack id comes right after the values write (the heartbeat
+    # thread's writes of +3 may come between); each id once.
+    writes = [(a, w) for a, w in plc.writes if a != 103]
+    assert all(len(w) == 1 for a, w in plc.writes if a == 103), "the heartbeat writes only its register"
+    header_writes = [(i, w) for i, (a, w) in enumerate(writes) if a == 100]
     first_ack = {}
     for i, w in header_writes:
         first_ack.setdefault(w[1], i)
     for rid in (7, 8):
         i = first_ack[rid]
-        assert plc.writes[i - 1][0] == 104, "values must be written before the acknowledging header"
+        assert writes[i - 1][0] == 104, "values must be written before the acknowledging header"
         busy = [w for j, w in header_writes if j < i and w[0] & Status.BUSY]
         assert busy, "busy must be shown before the answer"
     assert source.n == 2 and d.stats["answered"] == 2

@@ -51,10 +51,10 @@ def test_handshake_judged_by_the_mock_plc(arun):
             return plc.report()
 
     report = arun(main())
-    assert report["requested"] == report["answered"] == 20
-    assert report["missed"] == report["duplicated"] == report["unexpected"] == []
-    assert report["non_atomic"] == [] and report["stale"] == []
-    assert report["heartbeat_max_gap_s"] < 0.2
+    assert report["requested"] == report["answered"] == 20, report
+    assert report["missed"] == report["duplicated"] == report["unexpected"] == [], report
+    assert report["non_atomic"] == [] and report["stale"] == [], report
+    assert report["heartbeat_max_gap_s"] < 0.2, report
 
 
 def test_plc_gone_and_back(arun):

@@ -1,5 +1,6 @@
 """Mock PLC: a Modbus TCP server (pymodbus) on 127.0.0.1 playing the PLC's side of the
-daemon's handshake (issue 7, register map in docs/plc-mock.md).
+daemon's handshake (issue 7, register map in docs/plc-mock.md). `MockPlcClient` plays the
+same side as a Modbus client, for the daemon's server mode (the PLC polls the PC).
 
 The PLC side writes a request into its own holding registers from `command_base` (command,
 request id, commanded pose); the daemon, a Modbus client, writes its answer from
@@ -112,7 +113,108 @@ class _State:
     data_written_at: float = -1.0
 
 
-class MockPlc:
+class _PlcSide:
+    """What both mocks do as the PLC: issue requests, wait for answers, judge the handshake.
+    A subclass puts the command block where the daemon reads it (`_put_command`)."""
+
+    word_order: str
+    command_base: int
+    result_base: int
+
+    def _init_side(self) -> None:
+        self._state = _State()
+        self._next_id = 1
+        self._answered: asyncio.Condition | None = None  # created on the serving loop in start()
+
+    def _put_command(self, words: list[int]) -> None:
+        raise NotImplementedError
+
+    def request(self, commanded: Sequence[float] = (0.0,) * 6, *, request_id: int | None = None,
+                command: int = COMMAND_MEASURE) -> int:
+        """Writes a request (command, a new request id, commanded pose) and returns its id.
+        Ids count 1, 2, … 65535, 1, … (0 is never used, so it can mean "none")."""
+        if len(commanded) != 6:
+            raise ValueError(f"a commanded pose has 6 values (x, y, z, ω, φ, κ), got {len(commanded)}")
+        if request_id is None:
+            request_id = self._next_id
+            self._next_id = self._next_id % 0xFFFF + 1
+        if not 0 <= request_id <= 0xFFFF:
+            raise ValueError(f"request id {request_id} is outside 0..65535")
+        self._state.requests[request_id] = Request(request_id, command, list(map(float, commanded)), time.monotonic())
+        self._put_command([command, request_id] + pack_float32(commanded, self.word_order))
+        return request_id
+
+    def reset_fault(self) -> int:
+        return self.request(command=COMMAND_RESET_FAULT)
+
+    async def wait_answer(self, request_id: int, timeout_s: float = 5.0) -> Answer:
+        """The first answer acknowledging `request_id`; TimeoutError naming the id if none comes."""
+        assert self._answered is not None, "start() the mock PLC first"
+
+        def found():
+            return next((a for a in self._state.answers if a.request_id == request_id), None)
+
+        async with self._answered:
+            try:
+                await asyncio.wait_for(self._answered.wait_for(found), timeout_s)
+            except asyncio.TimeoutError:
+                raise TimeoutError(f"mock PLC: no answer to request {request_id} within {timeout_s} s "
+                                   f"(acknowledged id is {self.result().ack_id})") from None
+        return found()
+
+    def result(self) -> Result:
+        raise NotImplementedError
+
+    @property
+    def answers(self) -> list[Answer]:
+        return list(self._state.answers)
+
+    def clear(self) -> None:
+        """Forgets the recorded requests, answers and writes (the registers stay)."""
+        self._state = _State()
+
+    def report(self) -> dict:
+        """Handshake summary: ids missed (requested, never answered), duplicated (answered more
+        than once), unexpected (answered, never requested), rewrites of the current id,
+        non-atomic and stale answers, latency (s) and the heartbeat's gaps (s)."""
+        st = self._state
+        answered: dict[int, int] = {}
+        for a in st.answers:
+            answered[a.request_id] = answered.get(a.request_id, 0) + 1
+        latencies = sorted(a.latency_s for a in st.answers if a.latency_s is not None)
+        beats = [t for t, _ in st.heartbeats]
+        gaps = sorted(b - a for a, b in zip(beats, beats[1:]))
+        return {
+            "requested": len(st.requests),
+            "answered": len(st.answers),
+            "missed": sorted(set(st.requests) - set(answered)),
+            "duplicated": sorted(i for i, n in answered.items() if n > 1),
+            "unexpected": sorted(i for i in answered if i not in st.requests),
+            "rewrites": self._rewrites(),
+            "non_atomic": sorted({a.request_id for a in st.answers if not a.atomic}),
+            "stale": sorted({a.request_id for a in st.answers if not a.fresh}),
+            "latency_s": {"median": statistics.median(latencies), "max": latencies[-1]} if latencies else None,
+            "heartbeat_max_gap_s": gaps[-1] if gaps else None,
+            "heartbeat_gap_s": {"n": len(gaps), "median": statistics.median(gaps), "p99": gaps[min(len(gaps) - 1, int(0.99 * len(gaps)))],
+                                "max": gaps[-1]} if gaps else None,
+        }
+
+    def _rewrites(self) -> int | None:
+        return len(self._state.rewrites)
+
+    def _answer_seen(self, answer: Answer, request: Request | None) -> None:
+        self._state.answers.append(answer)
+        asyncio.get_running_loop().call_soon(self._notify)
+
+    def _notify(self) -> None:
+        async def notify():
+            async with self._answered:
+                self._answered.notify_all()
+
+        asyncio.ensure_future(notify())
+
+
+class MockPlc(_PlcSide):
     """The PLC's side of the handshake, on a pymodbus server bound to `host` (127.0.0.1)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 0, *, word_order: str = "ABCD", command_base: int = 0,
@@ -132,9 +234,7 @@ class MockPlc:
         self._port = port
         self._server: ModbusTcpServer | None = None
         self._regs: list[int] = [0] * self.registers_count
-        self._state = _State()
-        self._next_id = 1
-        self._answered: asyncio.Condition | None = None  # created on the serving loop in start()
+        self._init_side()
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -180,42 +280,11 @@ class MockPlc:
 
     # -- the PLC's actions -------------------------------------------------------------
 
-    def request(self, commanded: Sequence[float] = (0.0,) * 6, *, request_id: int | None = None,
-                command: int = COMMAND_MEASURE) -> int:
-        """Writes a request (command, a new request id, commanded pose) and returns its id.
-        Ids count 1, 2, … 65535, 1, … (0 is never used, so it can mean "none")."""
-        if len(commanded) != 6:
-            raise ValueError(f"a commanded pose has 6 values (x, y, z, ω, φ, κ), got {len(commanded)}")
-        if request_id is None:
-            request_id = self._next_id
-            self._next_id = self._next_id % 0xFFFF + 1
-        if not 0 <= request_id <= 0xFFFF:
-            raise ValueError(f"request id {request_id} is outside 0..65535")
-        words = [command, request_id] + pack_float32(commanded, self.word_order)
+    def _put_command(self, words: list[int]) -> None:
         self._regs[self.command_base : self.command_base + COMMAND_WORDS] = words
-        self._state.requests[request_id] = Request(request_id, command, list(map(float, commanded)), time.monotonic())
-        return request_id
-
-    def reset_fault(self) -> int:
-        return self.request(command=COMMAND_RESET_FAULT)
 
     def set_idle(self) -> None:
         self._regs[self.command_base] = COMMAND_IDLE
-
-    async def wait_answer(self, request_id: int, timeout_s: float = 5.0) -> Answer:
-        """The first answer acknowledging `request_id`; TimeoutError naming the id if none comes."""
-        assert self._answered is not None, "start() the mock PLC first"
-
-        def found():
-            return next((a for a in self._state.answers if a.request_id == request_id), None)
-
-        async with self._answered:
-            try:
-                await asyncio.wait_for(self._answered.wait_for(found), timeout_s)
-            except asyncio.TimeoutError:
-                raise TimeoutError(f"mock PLC: no answer to request {request_id} within {timeout_s} s "
-                                   f"(acknowledged id is {self.result().ack_id})") from None
-        return found()
 
     # -- what the PLC sees -------------------------------------------------------------
 
@@ -230,39 +299,8 @@ class MockPlc:
         return regs[0], regs[1], unpack_float32(regs[2:], self.word_order)
 
     @property
-    def answers(self) -> list[Answer]:
-        return list(self._state.answers)
-
-    @property
     def writes(self) -> list[Write]:
         return list(self._state.writes)
-
-    def clear(self) -> None:
-        """Forgets the recorded requests, answers and writes (the registers stay)."""
-        self._state = _State()
-
-    def report(self) -> dict:
-        """Handshake summary: ids missed (requested, never answered), duplicated (answered more
-        than once), unexpected (answered, never requested), rewrites of the current id,
-        non-atomic and stale answers, latency (s) and the longest heartbeat gap (s)."""
-        st = self._state
-        answered: dict[int, int] = {}
-        for a in st.answers:
-            answered[a.request_id] = answered.get(a.request_id, 0) + 1
-        latencies = sorted(a.latency_s for a in st.answers if a.latency_s is not None)
-        beats = [t for t, _ in st.heartbeats]
-        return {
-            "requested": len(st.requests),
-            "answered": len(st.answers),
-            "missed": sorted(set(st.requests) - set(answered)),
-            "duplicated": sorted(i for i, n in answered.items() if n > 1),
-            "unexpected": sorted(i for i in answered if i not in st.requests),
-            "rewrites": len(st.rewrites),
-            "non_atomic": sorted({a.request_id for a in st.answers if not a.atomic}),
-            "stale": sorted({a.request_id for a in st.answers if not a.fresh}),
-            "latency_s": {"median": statistics.median(latencies), "max": latencies[-1]} if latencies else None,
-            "heartbeat_max_gap_s": max((b - a for a, b in zip(beats, beats[1:])), default=None),
-        }
 
     # -- recording -----------------------------------------------------------------------
 
@@ -287,25 +325,137 @@ class MockPlc:
         if covers(1):
             if after[1] != registers[rb + 1]:
                 request = st.requests.get(after[1])
-                st.answers.append(Answer(
+                self._answer_seen(Answer(
                     request_id=after[1], answered_at=now, result=Result.decode(after, self.word_order),
                     requested_at=request.issued_at if request else None, atomic=covers(0),
-                    fresh=request is not None and st.data_written_at >= request.issued_at))
+                    fresh=request is not None and st.data_written_at >= request.issued_at), request)
                 if self.auto_idle and request is not None and self._regs[self.command_base + 1] == after[1]:
                     self._regs[self.command_base] = COMMAND_IDLE
-                asyncio.get_running_loop().call_soon(self._notify)
             else:
                 st.rewrites.append(write)
         if any(covers(r) for r in range(4, RESULT_WORDS)):
             st.data_written_at = now
         return None
 
-    def _notify(self) -> None:
-        async def notify():
-            async with self._answered:
-                self._answered.notify_all()
 
-        asyncio.ensure_future(notify())
+class MockPlcClient(_PlcSide):
+    """The PLC's side for the daemon's server mode: a pymodbus client that writes the command
+    block into the daemon's server and polls its result block every `poll_s`, as a PLC
+    program polling the PC does. Same actions and report as MockPlc, judged from what the
+    polls see: an answer is a poll showing a new acknowledged id; it is non-atomic when that
+    poll still shows busy (status and id not written together), stale when it is valid but
+    its values are those polled before the request was issued (so give successive requests
+    different commanded poses); rewrites are not observable (None). stop() drops the
+    connection (the PLC gone), start() connects again."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 502, *, word_order: str = "ABCD", command_base: int = 0,
+                 result_base: int = 100, unit: int = 1, poll_s: float = 0.005, auto_idle: bool = True, timeout_s: float = 1.0):
+        if word_order not in WORD_ORDERS:
+            raise ValueError(f"word order {word_order!r} is not one of {', '.join(WORD_ORDERS)}")
+        self.host, self.port, self.word_order, self.unit = host, port, word_order, unit
+        self.command_base, self.result_base, self.poll_s, self.auto_idle, self.timeout_s = command_base, result_base, poll_s, auto_idle, timeout_s
+        self._init_side()
+        self._client = None
+        self._task: asyncio.Task | None = None
+        self._outbox: list[list[int]] = []
+        self._last: list[int] | None = None  # the result block of the last poll
+        self._values_at_issue: dict[int, list[int]] = {}
+        self.poll_errors = 0
+
+    async def start(self) -> None:
+        """Connects (ConnectionError if the daemon's server does not answer) and starts polling."""
+        from pymodbus.client import AsyncModbusTcpClient
+
+        if self._task is not None:
+            raise RuntimeError("the mock PLC client is already running")
+        client = AsyncModbusTcpClient(self.host, port=self.port, timeout=self.timeout_s, retries=0, reconnect_delay=0)
+        if not await client.connect():
+            client.close()
+            raise ConnectionError(f"mock PLC client: no Modbus server at {self.host}:{self.port}")
+        self._client = client
+        if self._answered is None:
+            self._answered = asyncio.Condition()
+        self._task = asyncio.create_task(self._poll(), name="mock-plc-client")
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            task, self._task = self._task, None
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+        if self._client is not None:
+            self._client.close()
+            self._client = None
+
+    async def __aenter__(self) -> "MockPlcClient":
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc) -> None:
+        await self.stop()
+
+    @property
+    def running(self) -> bool:
+        return self._task is not None
+
+    def _put_command(self, words: list[int]) -> None:
+        self._outbox.append(words)  # sent by the poll loop before its next read
+
+    def set_idle(self) -> None:
+        self._outbox.append([COMMAND_IDLE])
+
+    def result(self) -> Result:
+        """The result block as the last poll read it."""
+        return Result.decode(self._last or [0] * RESULT_WORDS, self.word_order)
+
+    def _rewrites(self) -> None:
+        return None
+
+    async def _poll(self) -> None:
+        from pymodbus.exceptions import ModbusException
+
+        while True:
+            try:
+                while self._outbox:
+                    words = self._outbox[0]
+                    if len(words) > 1:
+                        request = self._state.requests.get(words[1])
+                        if request is not None:
+                            request.issued_at = time.monotonic()
+                            self._values_at_issue[words[1]] = (self._last or [0] * RESULT_WORDS)[4:]
+                    await self._call(self._client.write_registers(self.command_base, words, device_id=self.unit))
+                    self._outbox.pop(0)
+                rr = await self._call(self._client.read_holding_registers(self.result_base, count=RESULT_WORDS, device_id=self.unit))
+                self._seen(list(rr.registers), time.monotonic())
+            except (ModbusException, OSError, asyncio.TimeoutError):
+                self.poll_errors += 1  # the daemon is gone: keep trying, as a PLC does
+                if not self._client.connected:
+                    await asyncio.sleep(0.05)
+                    await self._client.connect()
+            await asyncio.sleep(self.poll_s)
+
+    async def _call(self, coro):
+        from pymodbus.exceptions import ModbusException
+
+        rr = await asyncio.wait_for(coro, self.timeout_s * 2)
+        if rr.isError():
+            raise ModbusException(f"mock PLC client: {rr}")
+        return rr
+
+    def _seen(self, regs: list[int], now: float) -> None:
+        st, last = self._state, self._last
+        self._last = regs
+        if not st.heartbeats or st.heartbeats[-1][1] != regs[3]:
+            st.heartbeats.append((now, regs[3]))
+        if last is None or regs[1] == last[1]:
+            return
+        result = Result.decode(regs, self.word_order)
+        request = st.requests.get(regs[1])
+        before = self._values_at_issue.pop(regs[1], None)
+        self._answer_seen(Answer(request_id=regs[1], answered_at=now, result=result,
+                                 requested_at=request.issued_at if request else None, atomic=not result.busy,
+                                 fresh=request is not None and not (result.valid and before == regs[4:])), request)
+        if self.auto_idle and request is not None:
+            self._outbox.append([COMMAND_IDLE])
 
 
 async def _run(args) -> dict:

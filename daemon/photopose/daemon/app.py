@@ -27,7 +27,11 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
     from photopose.drivers.modbus import ModbusClient
 
     p = config.plc
-    if plc is None:
+    if plc is None and p["mode"] == "server":
+        from photopose.daemon.served import ServedRegisters
+
+        plc = ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+    elif plc is None:
         plc = ModbusClient(p["host"], port=p["port"], unit=p["unit"], timeout_s=p["timeout_ms"] / 1e3)
     if source is None:
         source = open_source(config.camera["driver"], **camera_settings(config.camera))
@@ -46,8 +50,9 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
 
 def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
     """Tells the PLC (when its own settings are valid) that the configuration is bad:
-    status fault, error 5, no ready. Best effort, one attempt."""
-    if text_plc is None or any(key.startswith("plc.") for key, _, _ in error.errors):
+    status fault, error 5, no ready. Best effort, one attempt. Not in server mode: there the
+    PLC finds no server listening."""
+    if text_plc is None or text_plc.get("mode") != "client" or any(key.startswith("plc.") for key, _, _ in error.errors):
         return False
     from photopose.drivers.modbus import ModbusClient, ModbusError
 

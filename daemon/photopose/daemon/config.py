@@ -45,7 +45,9 @@ SCHEMA: dict[str, dict[str, tuple]] = {
         "bits": (int, 14, lambda v: None if 8 <= v <= 20 and v % 2 == 0 else "must be even, 8..20"),
     },
     "plc": {
-        "host": (str, "127.0.0.1", lambda v: None if v else "must not be empty"),
+        "mode": (str, "client", _choice("client", "server")),  # server: the PLC polls the daemon
+        "host": (str, "127.0.0.1", lambda v: None if v else "must not be empty"),  # client: the PLC's address
+        "bind": (str, "127.0.0.1", lambda v: None if v else "must not be empty"),  # server: the address to listen on
         "port": (int, 502, _range(1, 65535)),
         "unit": (int, 1, _range(0, 255)),
         "word_order": (str, "ABCD", _choice(*WORD_ORDERS)),
@@ -227,6 +229,13 @@ def _cross_checks(s: dict, raw: dict, check_camera: bool) -> list[tuple[str, Any
     diag = s["diagnostics"]["dir"]
     if diag and not (os.path.isdir(diag) or os.path.isdir(os.path.dirname(diag))):
         errors.append(("diagnostics.dir", raw["diagnostics"]["dir"], "neither it nor its parent directory exists"))
+    given = raw.get("plc", {}) if isinstance(raw.get("plc"), dict) else {}
+    other = {"client": ("bind",), "server": ("host", "unit", "timeout_ms")}.get(plc["mode"], ())
+    for key in other:  # set, but meaningless in this mode: an error, never silently ignored
+        if key in given:
+            why = ("only for mode 'server' (the address the daemon listens on)" if key == "bind" else
+                   "not used in mode 'server': the PLC connects to the daemon (set plc.bind, plc.port)")
+            errors.append((f"plc.{key}", given[key], why))
     cb, rb = plc["command_base"], plc["result_base"]
     if isinstance(cb, int) and isinstance(rb, int):
         from photopose.daemon.registers import COMMAND_LEN, RESULT_LEN

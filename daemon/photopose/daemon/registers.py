@@ -24,6 +24,7 @@ from photopose.drivers.modbus import pack_float32, unpack_float32
 COMMAND_LEN = 14
 RESULT_LEN = 37
 HEADER_LEN = 4
+STATUS_LEN = 3  # status, acknowledged id, error: one write; the heartbeat (+3) is written alone
 VALUES_OFFSET = 4
 VALUES_LEN = RESULT_LEN - VALUES_OFFSET
 WORD_ORDERS = ("ABCD", "CDAB", "BADC", "DCBA")

@@ -1,12 +1,14 @@
 """The daemon's asyncio loop: poll the PLC, measure on request (or continuously), publish.
 
-Threads: Modbus calls run on one thread (the client is not thread-safe), camera calls on
-another, measurements on a third (the core releases the GIL), diagnostics and status
-images on a fourth, so the loop keeps polling and beating the heartbeat meanwhile.
+Threads: Modbus calls run on one thread (in order), camera calls on another, measurements
+on a third (the core releases the GIL), diagnostics and status images on a fourth, so the
+loop keeps polling meanwhile. The heartbeat has a thread of its own that writes only its
+register (+3) through the thread-safe PLC link: neither the loop nor the compute path can
+hold it up, only the one Modbus request in flight.
 
 The PLC's result block always mirrors `_header()` and the last published values: every
-header write first flushes values waiting to be written (`_sync`), so the PLC never sees a
-new acknowledged id beside old values.
+status write (+0..+2) first flushes values waiting to be written (`_sync`), so the PLC never
+sees a new acknowledged id beside old values.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -22,7 +25,7 @@ import numpy as np
 
 from photopose import Pose
 from photopose.daemon.measure import Outcome
-from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, Command, ErrorCode, Header, RegisterMap, Status
+from photopose.daemon.registers import COMMAND_LEN, HEADER_LEN, STATUS_LEN, Command, ErrorCode, Header, RegisterMap, Status
 from photopose.drivers.camera import CameraError
 from photopose.drivers.modbus import ModbusError
 
@@ -30,6 +33,7 @@ log = logging.getLogger("photopose.daemon")
 
 _PLC_ERRORS = (ModbusError, OSError)
 HEARTBEAT_S = 0.05  # well inside the 200 ms the PLC may rely on, even on a loaded PC
+SHUTDOWN_S = 5.0  # the longest a stop waits for one link to close or one worker to finish
 
 
 @dataclass
@@ -67,6 +71,40 @@ class Backoff:
         self.next_s = self.first
 
 
+class Heartbeat:
+    """A thread adding 1 to the heartbeat register (+3) every `period_s` while `enabled()`.
+    `write(addr, values)` is the PLC link's; a failure goes to `on_error(exc)` (called on
+    the thread: it must be thread-safe) and the next beat waits until enabled again."""
+
+    def __init__(self, write, addr: int, period_s: float, enabled, on_error):
+        self.write, self.addr, self.period_s, self.enabled, self.on_error = write, addr, period_s, enabled, on_error
+        self.value = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="photopose-heartbeat", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(SHUTDOWN_S)
+
+    def _run(self) -> None:
+        next_t = time.monotonic()
+        while True:
+            # A fixed schedule, not sleep(period) after the write: a slow write does not add up.
+            next_t = max(next_t + self.period_s, time.monotonic())
+            if self._stop.wait(next_t - time.monotonic()):
+                return
+            if not self.enabled():
+                continue
+            self.value = (self.value + 1) & 0xFFFF
+            try:
+                self.write(self.addr, [self.value])
+            except _PLC_ERRORS as e:
+                self.on_error(e)
+
+
 class Daemon:
     """`plc` has connect/close/read_holding/write_holding (photopose.drivers.modbus.ModbusClient),
     `source` is a photopose.drivers.camera.FrameSource (opened by the daemon), `measurer` has
@@ -92,7 +130,7 @@ class Daemon:
         self.out_of_tolerance = False
         self.latched_error = ErrorCode.NONE
         self.camera_error = ErrorCode.CAMERA  # until the camera is open
-        self.heartbeat = 0
+        self._heartbeat: Heartbeat | None = None
         self._pending_values: list[int] | None = None
         # link and bookkeeping
         self.plc_up = False
@@ -108,6 +146,11 @@ class Daemon:
         self.last: dict = {}
         self.last_frame = None  # (image, detections) of the last measured frame, for the status page
         self.started = time.time()
+        self._stopping = False
+
+    @property
+    def heartbeat(self) -> int:
+        return self._heartbeat.value if self._heartbeat is not None else 0
 
     # -- the PLC's view ----------------------------------------------------------------
     def device_error(self) -> ErrorCode:
@@ -133,11 +176,16 @@ class Daemon:
         return Header(status, self.ack_id, ErrorCode(err), self.heartbeat)
 
     async def _plc_call(self, method: str, *args):
+        if getattr(self.plc, "local", False):  # server mode: a copy into our own register image
+            return getattr(self.plc, method)(*args)
         return await asyncio.get_running_loop().run_in_executor(self._plc_exec, getattr(self.plc, method), *args)
 
+    def _status_regs(self, header: Header) -> list[int]:
+        return self.s.regmap.encode_header(header)[:STATUS_LEN]  # +3, the heartbeat, is its thread's
+
     async def _sync(self) -> bool:
-        """Writes waiting values, then the header in one write. False if the link is down
-        (the poll loop reconnects and syncs again)."""
+        """Writes waiting values, then status, acknowledged id and error in one write. False
+        if the link is down (the poll loop reconnects and syncs again)."""
         if not self.plc_up:
             return False
         async with self._lock:
@@ -145,7 +193,7 @@ class Daemon:
                 if self._pending_values is not None:
                     await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
                     self._pending_values = None
-                await self._plc_call("write_holding", self.s.regmap.header_addr, self.s.regmap.encode_header(self._header()))
+                await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(self._header()))
                 return True
             except _PLC_ERRORS as e:
                 self._plc_lost(e)
@@ -171,7 +219,11 @@ class Daemon:
             except OSError as e:  # measuring matters more than the page
                 log.error("status page on %s:%d not available: %s", *self.status_addr, e)
                 server = None
-        tasks = [asyncio.create_task(self._plc_loop(), name="plc"), asyncio.create_task(self._heartbeat_loop(), name="heartbeat")]
+        loop = asyncio.get_running_loop()
+        self._heartbeat = Heartbeat(self.plc.write_holding, self.s.regmap.header_addr + 3, HEARTBEAT_S, lambda: self.plc_up,
+                                    lambda e: loop.call_soon_threadsafe(self._plc_lost, e))
+        self._heartbeat.start()
+        tasks = [asyncio.create_task(self._plc_loop(), name="plc")]
         self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
         if self.s.mode == "continuous":
             tasks.append(asyncio.create_task(self._stream_loop(), name="stream"))
@@ -182,6 +234,7 @@ class Daemon:
         try:
             await stop.wait()
         finally:
+            self._stopping = True  # a camera lost from now on is not reopened
             tasks.append(self._camera_task)
             for t in tasks:
                 t.cancel()
@@ -196,42 +249,43 @@ class Daemon:
                 t.cancel()
             await asyncio.gather(*self._tracker_tasks, return_exceptions=True)
             if self.tracker is not None:
-                await self.tracker.close()
+                try:
+                    await asyncio.wait_for(self.tracker.close(), SHUTDOWN_S)
+                except asyncio.TimeoutError:
+                    log.warning("closing the tracker took longer than %.0f s", SHUTDOWN_S)
             if server is not None:
                 await server.close()
             await self._shutdown()
 
     async def _shutdown(self) -> None:
+        self._heartbeat.stop()  # before the last status write: a stopped daemon does not beat
         if self.plc_up:
             try:  # tell the PLC we are gone: no READY, heartbeat stops
                 if self._pending_values is not None:
                     await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values), 2.0)
                 h = self._header()
                 header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
-                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr, self.s.regmap.encode_header(header)), 2.0)
+                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(header)), 2.0)
             except (asyncio.TimeoutError, *_PLC_ERRORS):
                 pass
         loop = asyncio.get_running_loop()
         for ex, fn in ((self._plc_exec, self.plc.close), (self._cam_exec, self.source.close)):
             try:
-                await asyncio.wait_for(loop.run_in_executor(ex, fn), 5.0)
+                await asyncio.wait_for(loop.run_in_executor(ex, fn), SHUTDOWN_S)
             except Exception as e:  # closing is best effort; the process is ending
                 log.warning("closing %s: %s", fn, e)
+        # Bounded: a worker stuck in a driver call must not hang the stop. The executors are
+        # shut down on plain threads, never on the loop's default executor, which asyncio.run
+        # joins without a limit.
         for ex in (self._plc_exec, self._cam_exec, self._work_exec, self.aux_exec):
-            await loop.run_in_executor(None, ex.shutdown, True)
+            joiner = threading.Thread(target=ex.shutdown, kwargs={"wait": True, "cancel_futures": True}, daemon=True)
+            joiner.start()
+            deadline = time.monotonic() + SHUTDOWN_S
+            while joiner.is_alive() and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)
+            if joiner.is_alive():
+                log.error("a worker thread is still busy after %.0f s; stopping without it", SHUTDOWN_S)
         log.info("stopped", extra={"event": "stopped"})
-
-    async def _heartbeat_loop(self) -> None:
-        addr = self.s.regmap.header_addr + 3
-        while True:
-            await asyncio.sleep(HEARTBEAT_S)
-            self.heartbeat = (self.heartbeat + 1) & 0xFFFF
-            if self.plc_up:
-                async with self._lock:
-                    try:
-                        await self._plc_call("write_holding", addr, [self.heartbeat])
-                    except _PLC_ERRORS as e:
-                        self._plc_lost(e)
 
     async def _connect_plc(self) -> None:
         await self._plc_call("close")
@@ -414,7 +468,7 @@ class Daemon:
         self.stats["camera_lost"] += 1
         self.camera_error = ErrorCode.CAMERA
         self.latched_error = ErrorCode.CAMERA  # stays until a reset or a good measurement
-        if self._camera_task is None or self._camera_task.done():
+        if not self._stopping and (self._camera_task is None or self._camera_task.done()):
             self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
 
     async def _open_camera(self) -> None:
@@ -488,6 +542,7 @@ class Daemon:
         return {"status_bits": int(h.status), "status": [s.name.lower() for s in Status if s in h.status],
                 "error": int(h.error), "error_name": ErrorCode(h.error).name.lower(), "ack_id": h.ack_id,
                 "heartbeat": h.heartbeat, "mode": self.s.mode, "plc_connected": self.plc_up,
+                "plc_clients": getattr(self.plc, "clients", None),  # server mode: PLC connections open
                 "camera_ok": not self.camera_error, "uptime_s": time.time() - self.started,
                 "tracker_connected": None if self.tracker is None else self.tracker.connected,
                 "counters": dict(self.stats), "latency_ms": {"n": int(lat.size), **pct}, "last": json_clean(self.last),
