@@ -148,3 +148,32 @@ def test_tracker_section_optional_and_checked(tmp_path):
     assert [k for k, _, _ in e.value.errors] == ["tracker.kind"]
     with pytest.raises(ConfigError, match="bad tracker settings"):
         config.parse(open(path).read() + '[tracker]\nkind = "ascii"\nport = 5000\n', path)
+
+
+def test_plc_server_mode_keys(tmp_path):
+    path = write_cell(tmp_path)
+    text = open(path).read()
+    cfg = config.parse(text.replace("[plc]\n", '[plc]\nmode = "server"\nbind = "0.0.0.0"\n'), path)
+    assert cfg.plc["mode"] == "server" and cfg.plc["bind"] == "0.0.0.0" and cfg.plc["port"] == 1502
+    assert config.parse(text.replace("[plc]\n", '[plc]\nmode = "server"\n'), path).plc["bind"] == "127.0.0.1"
+    with pytest.raises(ConfigError) as e:  # keys of the other mode are errors, not ignored
+        config.parse(text.replace("[plc]\n", '[plc]\nmode = "server"\nhost = "10.0.0.1"\nunit = 3\n'), path)
+    assert {k for k, _, _ in e.value.errors} == {"plc.host", "plc.unit"} and "the PLC connects to the daemon" in str(e.value)
+    with pytest.raises(ConfigError) as e:
+        config.parse(text.replace("[plc]\n", '[plc]\nbind = "127.0.0.1"\n'), path)
+    assert [k for k, _, _ in e.value.errors] == ["plc.bind"] and "only for mode 'server'" in str(e.value)
+    with pytest.raises(ConfigError, match="plc.mode = 'slave'"):
+        config.parse(text.replace("[plc]\n", '[plc]\nmode = "slave"\n'), path)
+
+
+def test_mock_camera_settings_checked(tmp_path):
+    path = write_cell(tmp_path)
+    text = open(path).read().replace('driver = "files"\npath = "f*.png"', 'driver = "mock"')
+    cfg = config.parse(text.replace('driver = "mock"', 'driver = "mock"\nrobot_offset = [0.5, 0, 0, 0, 0, 0.1]\nrobot_noise_mm = 0.05'), path)
+    assert cfg.camera["settings"] == {"robot_offset": [0.5, 0, 0, 0, 0, 0.1], "robot_noise_mm": 0.05}
+    for bad, why in (('robot_offset = [1, 2]', "must be 6 numbers"), ('robot_offset = [1, 2, 3, 4, 5, "6"]', "'robot_offset[5]' must be float"),
+                     ("robot_noise_deg = -1", "must be a number >= 0"), ("coded_radius_mm = 0", "must be a positive number"),
+                     ("colour = 1", "unknown setting(s) colour")):
+        with pytest.raises(ConfigError) as e:
+            config.parse(text.replace('driver = "mock"', f'driver = "mock"\n{bad}'), path)
+        assert [k for k, _, _ in e.value.errors] == ["camera.driver"] and why in str(e.value), (bad, str(e.value))

@@ -205,3 +205,76 @@ def test_run_command_sigterm_and_bad_config(cell, tmp_path, arun):
             assert r.fault and not r.ready and r.error_code == ErrorCode.CONFIGURATION
 
     arun(main(), timeout=120)
+
+
+def free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_cell_from_the_config_alone_in_server_mode(cell, tmp_path, arun):
+    """`[camera] driver = "mock"` and `[plc] mode = "server"`, built from the TOML alone: the
+    mock camera renders the field file from the commanded pose, the hand-eye file and the
+    configured robot error; the mock PLC, a client, polls the daemon's server. Answers are the
+    commanded pose moved by the robot error, within the resection's accuracy; too few targets,
+    a reset and the PLC disconnecting and coming back lead to the documented codes."""
+    from photopose_mocks.plc import MockPlcClient
+
+    c, paths, _ = cell
+    M_from_P = read_pose_json(paths["handeye"])
+    offset = [0.3, -0.2, 0.25, 0.02, -0.03, 0.025]
+    port = free_port()
+    cfg_path = tmp_path / "cell.toml"
+    cfg_path.write_text(cell_toml(paths, plc_port=port, plc_mode="server", word_order="DCBA", status_enabled=False,
+                                  camera_settings=f"robot_offset = {offset}\nseed = 4\n"))
+    cfg = config.load(cfg_path)
+    assert cfg.plc["mode"] == "server" and cfg.camera["settings"]["robot_offset"] == offset
+    robot_error = Pose.from_opk(*offset)
+
+    async def main():
+        daemon = app.build(cfg)
+        stop = asyncio.Event()
+        task = asyncio.create_task(daemon.run(stop))
+        plc = MockPlcClient("127.0.0.1", port, word_order="DCBA")
+        try:
+            await until(lambda: daemon.plc_up, timeout=20)
+            await plc.start()
+            await until(lambda: plc.result().ready, timeout=20)
+            for i in range(2):
+                r = (await plc.wait_answer(plc.request(c.commanded[i].opk()), timeout_s=60)).result
+                assert r.valid and r.error_code == 0, daemon.last
+                measured = Pose.from_opk(*r.pose)
+                mm, deg = differ(measured, c.commanded[i] @ robot_error)
+                assert mm < FLOOR_TOL_MM and deg < FLOOR_TOL_DEG
+                np.testing.assert_allclose(np.array(r.correction[:3]), c.commanded[i].t - measured.t, atol=2e-3)
+                assert r.out_of_tolerance == (np.linalg.norm(r.correction[:3]) > 0.5 or np.max(np.abs(r.correction[3:])) > 0.05)
+
+            # commanded so that the camera looks away from the field: refused with error 1
+            eye = c.W_from_P(0).t
+            away = look_at(eye, eye + np.array([0, 0, 2000.0])) @ M_from_P.inverse() @ robot_error.inverse()
+            r = (await plc.wait_answer(plc.request(away.opk()), timeout_s=60)).result
+            assert r.status == Status.READY | Status.FAULT and r.error_code == ErrorCode.TOO_FEW_TARGETS
+            assert all(math.isnan(v) for v in r.pose)
+            r = (await plc.wait_answer(plc.reset_fault(), timeout_s=10)).result
+            assert r.status == Status.READY and r.error_code == 0
+
+            # the PLC disconnects; the request it sends on reconnecting is answered once
+            await plc.stop()
+            await until(lambda: daemon.plc.clients == 0, timeout=10)
+            rid = plc.request(c.commanded[2].opk())
+            await plc.start()
+            r = (await plc.wait_answer(rid, timeout_s=60)).result
+            assert r.valid and differ(Pose.from_opk(*r.pose), c.commanded[2] @ robot_error)[0] < FLOOR_TOL_MM
+        finally:
+            await plc.stop()
+            stop.set()
+            await task
+        return plc.report()
+
+    report = arun(main(), timeout=300)
+    assert report["answered"] == 5 and report["missed"] == report["duplicated"] == report["unexpected"] == [], report
+    assert report["non_atomic"] == [] and report["stale"] == [], report
+    assert report["heartbeat_max_gap_s"] < 0.2, report

@@ -87,12 +87,15 @@ def write_calibration(cell: SimCell, directory: str, seed: int = 0) -> dict:
 
 
 def cell_toml(paths: dict, *, plc_port: int, word_order: str = "ABCD", driver: str = "mock", frames_glob: str | None = None, status_port: int = 0,
-              status_enabled: bool = True, diagnostics_dir: str | None = None, extra: str = "") -> str:
-    """The daemon's config for the simulated cell (absolute paths: it may be written anywhere)."""
+              status_enabled: bool = True, diagnostics_dir: str | None = None, extra: str = "", plc_mode: str = "client",
+              camera_settings: str = "") -> str:
+    """The daemon's config for the simulated cell (absolute paths: it may be written anywhere).
+    `camera_settings`: more lines of the [camera] section (e.g. the mock camera's robot error)."""
     paths = {k: os.path.abspath(v) for k, v in paths.items() if k in ("camera", "field", "handeye")}
     frames_glob = frames_glob and os.path.abspath(frames_glob)
     diagnostics_dir = diagnostics_dir and os.path.abspath(diagnostics_dir)
-    camera = f'driver = "{driver}"\n' + (f'path = "{frames_glob}"\n' if frames_glob else "")
+    camera = f'driver = "{driver}"\n' + (f'path = "{frames_glob}"\n' if frames_glob else "") + camera_settings
+    link = 'mode = "server"\nbind = "127.0.0.1"' if plc_mode == "server" else 'host = "127.0.0.1"'
     diag = f'[diagnostics]\ndir = "{diagnostics_dir}"\nmax_mb = 50\n' if diagnostics_dir else ""
     return f"""[camera]
 {camera}timeout_ms = 5000
@@ -101,7 +104,7 @@ camera = "{paths['camera']}"
 field = "{paths['field']}"
 handeye = "{paths['handeye']}"
 [plc]
-host = "127.0.0.1"
+{link}
 port = {plc_port}
 word_order = "{word_order}"
 poll_ms = 5

@@ -20,10 +20,21 @@ def camera_settings(cam: dict) -> dict:
     return dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" else {}))
 
 
+def open_camera(driver: str, calibration, settings: dict):
+    """The configured frame source (not yet opened); ValueError names a bad setting. "mock"
+    is the simulated cell rendering the calibration's field (photopose.daemon.simcamera)."""
+    if driver == "mock":
+        from photopose.daemon.simcamera import SimulatedCamera
+
+        return SimulatedCamera(calibration, **settings)
+    from photopose.drivers.camera import open_source
+
+    return open_source(driver, **settings)
+
+
 def build(config: Config, *, plc=None, source=None) -> Daemon:
     """The daemon of a config; `plc` and `source` replace the configured drivers (the demo
     shares its mock camera with the simulated robot)."""
-    from photopose.drivers.camera import open_source
     from photopose.drivers.modbus import ModbusClient
 
     p = config.plc
@@ -34,7 +45,7 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
     elif plc is None:
         plc = ModbusClient(p["host"], port=p["port"], unit=p["unit"], timeout_s=p["timeout_ms"] / 1e3)
     if source is None:
-        source = open_source(config.camera["driver"], **camera_settings(config.camera))
+        source = open_camera(config.camera["driver"], config.calibration["loaded"], camera_settings(config.camera))
     diag = config.diagnostics
     diagnostics = Diagnostics(diag["dir"], int(diag["max_mb"] * 1e6)) if diag["dir"] else None
     st = config.status

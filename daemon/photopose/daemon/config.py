@@ -198,12 +198,11 @@ def _cross_checks(s: dict, raw: dict, check_camera: bool) -> list[tuple[str, Any
             errors.append(("camera.path", raw["camera"]["path"], "matches no file"))
     cam.setdefault("settings", {})
     if check_camera and cam["driver"] in ("aravis", "files", "mock"):
-        from photopose.drivers.camera import open_source
+        from photopose.daemon.app import camera_settings, open_camera
 
-        settings = dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" and cam["path"] else {}))
         if cam["driver"] != "files" or cam["path"]:
             try:
-                open_source(cam["driver"], **settings)  # checks the settings, opens nothing
+                open_camera(cam["driver"], None, camera_settings(cam))  # checks the settings, opens nothing
             except ValueError as e:
                 errors.append(("camera.driver", cam["driver"], str(e)))
     for key in ("camera", "field", "handeye"):

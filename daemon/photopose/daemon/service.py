@@ -412,7 +412,7 @@ class Daemon:
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
         try:
-            frame = await loop.run_in_executor(self._cam_exec, lambda: self.source.grab(timeout_s=self.s.grab_timeout_s))
+            frame = await loop.run_in_executor(self._cam_exec, self._grab, commanded)
         except TimeoutError as e:
             return Outcome.failed(ErrorCode.TIMEOUT, f"no frame within {self.s.grab_timeout_s:.3f} s: {e}")
         except CameraError as e:
@@ -423,7 +423,8 @@ class Daemon:
             return Outcome.failed(ErrorCode.TIMEOUT, f"no frame within {self.s.grab_timeout_s:.3f} s")
         if frame.status != "ok" or frame.image is None:
             # an incomplete frame is never measured; the link itself is still up
-            return Outcome.failed(ErrorCode.CAMERA, f"frame {frame.frame_id} {frame.status}")
+            why = getattr(frame, "info", {}).get("reason")
+            return Outcome.failed(ErrorCode.CAMERA, f"frame {frame.frame_id} {frame.status}" + (f": {why}" if why else ""))
         image = frame.image
         prior = self._prior(commanded)
         try:
@@ -443,6 +444,11 @@ class Daemon:
             info = {"frame_id": getattr(frame, "frame_id", None), "commanded": None if commanded is None else commanded.tolist()}
             loop.run_in_executor(self.aux_exec, self.diagnostics.save, image, outcome, info)
         return outcome
+
+    def _grab(self, commanded: np.ndarray | None):
+        if hasattr(self.source, "set_commanded"):  # the simulated cell renders from the commanded pose
+            self.source.set_commanded(commanded)
+        return self.source.grab(timeout_s=self.s.grab_timeout_s)
 
     async def _stream_loop(self) -> None:
         """Continuous mode: measure back to back at camera rate, each result acknowledged
