@@ -7,7 +7,15 @@ Prints the distribution and, from the same run, the bare pipeline (measure_end_p
 same frames, no daemon) as the peer: the difference is what the daemon adds.
 Goal (issue 7): p99 ≤ 30 ms on the cell PC.
 
-    .venv/bin/python bench/bench_daemon_latency.py [--requests 1000] [--frames 8]
+Each format is replayed in three ways (`--modes`): "cold", every grab decodes its file
+(read_ahead = 0, as before read-ahead existed); "ahead", the next file decoded on the files
+driver's background thread while the current frame is measured (read_ahead = 1, the
+default); "cache", read-ahead plus every decoded frame kept (cache_mb), so after the first
+pass no file is decoded again. "steady" rows leave out the first pass through the files. Requests come back to back (the next as soon as the answer is seen)
+unless `--interval-ms` spaces them like a PLC's cycle: read-ahead can only hide a decode
+that is shorter than the time between two requests.
+
+    .venv/bin/python bench/bench_daemon_latency.py [--requests 1000] [--frames 8] [--modes cold,ahead,cache] [--interval-ms 0]
 """
 
 from __future__ import annotations
@@ -28,7 +36,8 @@ def _table(name: str, ms) -> str:
     return f"{name:<38} {a.size:>6} {q[0]:8.2f} {q[1]:8.2f} {q[2]:8.2f} {q[3]:8.2f} {q[4]:8.2f}"
 
 
-async def _serve(tmp: str, paths: dict, frames_glob: str, cell, n_requests: int) -> tuple[list, dict, dict, list]:
+async def _serve(tmp: str, paths: dict, frames_glob: str, cell, n_requests: int, camera_settings: str,
+                 interval_s: float) -> tuple[list, dict, dict, list]:
     from photopose.daemon import app, config
     from photopose_mocks.cell import cell_toml
     from photopose_mocks.plc import MockPlc
@@ -37,7 +46,7 @@ async def _serve(tmp: str, paths: dict, frames_glob: str, cell, n_requests: int)
         cfg_path = os.path.join(tmp, "cell.toml")
         with open(cfg_path, "w") as f:
             f.write(cell_toml(paths, plc_port=plc.port, driver="files", frames_glob=frames_glob, status_enabled=False,
-                              extra='[logging]\nlevel = "warning"\n'))
+                              camera_settings=camera_settings, extra='[logging]\nlevel = "warning"\n'))
         cfg = config.load(cfg_path)
         daemon = app.build(cfg)
         stop = asyncio.Event()
@@ -46,14 +55,16 @@ async def _serve(tmp: str, paths: dict, frames_glob: str, cell, n_requests: int)
             while not plc.result().ready:
                 await asyncio.sleep(0.01)
             for i in range(n_requests):
+                t_next = time.monotonic() + interval_s
                 rid = plc.request(cell.commanded[i % len(cell.commanded)].opk())
                 ans = await plc.wait_answer(rid, timeout_s=10)
                 if not ans.result.valid:
                     raise RuntimeError(f"request {rid} refused with error {ans.result.error_code}")
+                await asyncio.sleep(max(0.0, t_next - time.monotonic()))
         finally:
             stop.set()
             await task
-        return list(daemon.latency_ms), plc.report(), daemon.snapshot(), [h[3] for h in daemon.history]
+        return [h[2] for h in daemon.history if h[2] is not None], plc.report(), daemon.snapshot(), [h[3] for h in daemon.history]
 
 
 def _write_frame(path: str, image) -> None:
@@ -73,6 +84,8 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=8, help="distinct rendered frames the files driver loops over")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--formats", default="png,tif", help="frame files to replay: png (compressed) and/or tif (uncompressed)")
+    p.add_argument("--modes", default="cold,ahead,cache", help="files driver: cold (no read-ahead), ahead (read_ahead = 1), cache")
+    p.add_argument("--interval-ms", type=float, default=0.0, help="time from one request to the next (0: back to back)")
     args = p.parse_args()
 
     import photopose
@@ -95,7 +108,9 @@ def main() -> int:
             bare.append((time.perf_counter() - t0) * 1e3)
             assert end.ok, end.reason
         print(f"daemon latency: request seen -> result written, {images[0].shape[1]}x{images[0].shape[0]} frames "
-              f"from the files driver, {args.requests} requests per format, {os.cpu_count()} CPUs (shared)")
+              f"from the files driver, {args.requests} requests per format and mode, "
+              f"{'back to back' if not args.interval_ms else f'one every {args.interval_ms:g} ms'}, {os.cpu_count()} CPUs (shared), "
+              f"load average {os.getloadavg()[0]:.2f} at start")
         print(f"{'ms':<38} {'n':>6} {'min':>8} {'p50':>8} {'p90':>8} {'p99':>8} {'max':>8}")
         print(_table("peer: measure_end_pose alone", bare))
         for fmt in args.formats.split(","):
@@ -108,20 +123,27 @@ def main() -> int:
                 t0 = time.perf_counter()
                 read_image(os.path.join(frames, f"f{k % args.frames:03d}.{fmt}"))
                 reads.append((time.perf_counter() - t0) * 1e3)
-            latency, report, snap, timings = asyncio.run(_serve(tmp, paths, os.path.join(frames, f"*.{fmt}"), cell, args.requests))
             print(_table(f"peer: read_image alone ({fmt})", reads))
-            print(_table(f"daemon, {fmt} frames", latency))
-            for stage in ("grab", "detect", "resect"):
-                print(_table(f"  of which {stage}", [t[stage] for t in timings]))
-            overhead = np.median(latency) - np.median([t["grab"] + t["measure"] for t in timings])
-            print(f"  daemon's own share (latency - grab - measure), median: {overhead:.2f} ms; "
-                  f"daemon / (read + pipeline) median ratio {np.median(latency) / (np.median(reads) + np.median(bare)):.2f}")
-            print(f"  mock PLC: requested {report['requested']}, answered {report['answered']}, missed {len(report['missed'])}, "
-                  f"duplicated {len(report['duplicated'])}, non-atomic {len(report['non_atomic'])}; PLC-side latency (incl. polling) "
-                  f"median {report['latency_s']['median'] * 1e3:.2f} ms, max {report['latency_s']['max'] * 1e3:.2f} ms; "
-                  f"heartbeat max gap {report['heartbeat_max_gap_s'] * 1e3:.0f} ms")
-            p99 = float(np.percentile(latency, 99))
-            print(f"  goal p99 <= 30 ms: {'met' if p99 <= 30 else 'NOT met'} (p99 {p99:.1f} ms)")
+            settings = {"cold": "read_ahead = 0\n", "ahead": "read_ahead = 1\n", "cache": "read_ahead = 1\ncache_mb = 1000\n"}
+            for mode in args.modes.split(","):
+                latency, report, snap, timings = asyncio.run(_serve(tmp, paths, os.path.join(frames, f"*.{fmt}"), cell, args.requests,
+                                                                    settings[mode], args.interval_ms / 1e3))
+                steady = latency[args.frames:]
+                print(_table(f"daemon, {fmt}, {mode}", latency))
+                if mode != "cold":
+                    print(_table(f"daemon, {fmt}, {mode}, steady", steady))
+                for stage in ("grab", "detect", "resect"):
+                    print(_table(f"  of which {stage}", [t[stage] for t in timings]))
+                overhead = np.median(latency) - np.median([t["grab"] + t["measure"] for t in timings])
+                print(f"  daemon's own share (latency - grab - measure), median: {overhead:.2f} ms; "
+                      f"daemon / (read + pipeline) median ratio {np.median(latency) / (np.median(reads) + np.median(bare)):.2f}")
+                print(f"  mock PLC: requested {report['requested']}, answered {report['answered']}, missed {len(report['missed'])}, "
+                      f"duplicated {len(report['duplicated'])}, non-atomic {len(report['non_atomic'])}; PLC-side latency (incl. polling) "
+                      f"median {report['latency_s']['median'] * 1e3:.2f} ms, max {report['latency_s']['max'] * 1e3:.2f} ms; "
+                      f"heartbeat max gap {report['heartbeat_max_gap_s'] * 1e3:.0f} ms")
+                p99 = float(np.percentile(steady if mode != "cold" else latency, 99))
+                print(f"  goal p99 <= 30 ms ({'steady state' if mode != 'cold' else 'every request'}): "
+                      f"{'met' if p99 <= 30 else 'NOT met'} (p99 {p99:.1f} ms)")
     return 0
 
 

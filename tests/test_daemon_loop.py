@@ -305,3 +305,30 @@ def test_grab_timeout_and_incomplete_frame(arun):
     d = arun(run_with(plc, source, m, body))
     assert source.opens == 1, "a bad frame is not a lost camera: no reconnect"
     assert d.stats["ok"] == 1
+
+
+def test_a_frame_that_fails_to_load_is_answered(arun):
+    from photopose.errors import InputError
+
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+    grab = source.grab
+    failures = iter([InputError("f1.png", "not a PNG file")])
+
+    def bad_grab(timeout_s=1.0):
+        e = next(failures, None)
+        if e is not None:
+            raise e
+        return grab(timeout_s)
+
+    source.grab = bad_grab
+
+    async def body(d):
+        request(plc, 1)
+        await until(lambda: header(plc).ack_id == 1)
+        assert header(plc).error == ErrorCode.CAMERA and Status.READY in header(plc).status, "answered, not busy forever"
+        assert "f1.png" in d.last["reason"]
+        request(plc, 2)
+        await until(lambda: header(plc).ack_id == 2)
+        assert header(plc).status == Status.READY | Status.RESULT_VALID
+
+    arun(run_with(plc, source, m, body))

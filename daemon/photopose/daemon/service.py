@@ -344,7 +344,9 @@ class Daemon:
             log.info("fault reset", extra={"event": "reset", "request_id": request.request_id})
             return
         self.busy, self.result_valid = True, False
-        await self._sync()
+        # Busy goes out while the frame is taken: the answer's writes queue behind it (one
+        # PLC thread, a FIFO lock), so the order on the wire stays busy, values, id.
+        busy_written = asyncio.create_task(self._sync())
         tracked = None
         if request.command == Command.MEASURE:
             if self.tracker is not None and self.tracker.connected and not self.device_error():
@@ -353,6 +355,7 @@ class Daemon:
             outcome = await self._measure(request.commanded)
         else:
             outcome = Outcome.failed(ErrorCode.UNKNOWN_COMMAND, f"unknown command {request.command}")
+        await busy_written
         self._publish(outcome, request.request_id)
         self.busy = False
         written = await self._sync()
@@ -418,6 +421,9 @@ class Daemon:
         except CameraError as e:
             self._camera_lost(e)
             return Outcome.failed(ErrorCode.CAMERA, f"camera: {e}")
+        except Exception as e:  # e.g. a recorded file that does not decode: this frame failed, not the link
+            log.warning("grab failed: %s", e, extra={"event": "grab_failed"})
+            return Outcome.failed(ErrorCode.CAMERA, f"grab failed: {e}")
         grab_ms = (time.perf_counter() - t0) * 1e3
         if frame.status == "timeout":
             return Outcome.failed(ErrorCode.TIMEOUT, f"no frame within {self.s.grab_timeout_s:.3f} s")

@@ -23,19 +23,13 @@ from typing import Any
 import numpy as np
 
 from photopose import Pose
-from photopose.drivers.camera import CameraError, Frame, FrameSource, MockSource, _check_type, _positive
+from photopose.drivers.camera import CameraError, Frame, FrameSource, MockSource, _check_type, _non_negative, _positive
 
 
 def _six_numbers(kind: str, name: str, value: Any) -> list[float]:
     if not isinstance(value, (list, tuple)) or len(value) != 6:
         raise ValueError(f"{kind} source: setting '{name}' must be 6 numbers (x, y, z mm, ω, φ, κ deg), got {value!r}")
     return [_check_type(kind, f"{name}[{i}]", v, float) for i, v in enumerate(value)]
-
-
-def _non_negative(kind: str, name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-        raise ValueError(f"{kind} source: setting '{name}' must be a number >= 0, got {value!r}")
-    return float(value)
 
 
 class SimulatedCamera(FrameSource):

@@ -20,6 +20,7 @@ import abc
 import glob as globlib
 import os
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -123,14 +124,35 @@ def _positive(kind: str, name: str, value: Any) -> float:
     return float(value)
 
 
+def _non_negative(kind: str, name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+        raise ValueError(f"{kind} source: setting '{name}' must be a number >= 0, got {value!r}")
+    return float(value)
+
+
+def _count(kind: str, name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= 64:
+        raise ValueError(f"{kind} source: setting '{name}' must be an integer in 0..64, got {value!r}")
+    return value
+
+
 class FilesSource(FrameSource):
-    """Replays image files matching ``glob`` (sorted by name), one per grab."""
+    """Replays image files matching ``glob`` (sorted by name), one per grab.
+
+    The order is known, so the next ``read_ahead`` files are decoded on a background thread
+    while the current frame is used (0: each grab decodes its file). With ``cache_mb``,
+    decoded frames are kept, the first ones that fit in the budget (not the last used: in a
+    looping replay those would be evicted just before their turn comes again); a cached
+    frame is handed out read-only, as the same array each time. ``frame.info["decoded"]``
+    says where a frame came from: "grab", "ahead" or "cache"."""
 
     kind = "files"
     SETTINGS = {
         "glob": (str, _REQUIRED),
         "loop": (bool, True),
         "rate_hz": (_positive, None),  # pace grabs like a camera running at this rate
+        "read_ahead": (_count, 1),
+        "cache_mb": (_non_negative, 0.0),
     }
 
     def __init__(self, **settings: Any):
@@ -141,6 +163,10 @@ class FilesSource(FrameSource):
         self._last_ns = 0
         self._counts = {"delivered": 0, "timeouts": 0, "failures": 0}
         self._open = False
+        self._pool: ThreadPoolExecutor | None = None
+        self._ahead: dict[int, Future] = {}  # file index -> its decode
+        self._cache: dict[int, np.ndarray] = {}
+        self._cache_bytes = 0
 
     def open(self) -> None:
         from photopose.errors import InputError
@@ -149,16 +175,49 @@ class FilesSource(FrameSource):
         paths = sorted(p for p in globlib.glob(pattern) if p.lower().endswith((".png", ".tif", ".tiff")))
         if not paths:
             raise InputError(pattern, "no PNG or TIFF files match")
+        self.close()
         self._paths, self._next, self._frame_id = paths, 0, 0
         self._counts = dict.fromkeys(self._counts, 0)
         self._open = True
+        if self.settings["read_ahead"]:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="photopose-files-ahead")
+            self._decode_ahead()
 
     def close(self) -> None:
         self._open = False
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        self._ahead.clear()
+        self._cache.clear()
+        self._cache_bytes = 0
 
-    def grab(self, timeout_s: float = 1.0) -> Frame:
+    def _decode_ahead(self) -> None:
         from photopose.imageio import read_image
 
+        n = len(self._paths)
+        for k in range(self.settings["read_ahead"]):
+            i = self._next + k
+            if i >= n and not self.settings["loop"]:
+                break
+            i %= n
+            if i not in self._ahead and i not in self._cache:
+                self._ahead[i] = self._pool.submit(read_image, self._paths[i])
+
+    def _image(self, i: int) -> tuple[np.ndarray, str]:
+        from photopose.imageio import read_image
+
+        if i in self._cache:
+            return self._cache[i], "cache"
+        future = self._ahead.pop(i, None)
+        image, how = (future.result(), "ahead") if future is not None else (read_image(self._paths[i]), "grab")
+        if image.nbytes + self._cache_bytes <= self.settings["cache_mb"] * 1e6:
+            image.flags.writeable = False  # shared by every later grab of this file
+            self._cache[i] = image
+            self._cache_bytes += image.nbytes
+        return image, how
+
+    def grab(self, timeout_s: float = 1.0) -> Frame:
         if not self._open:
             raise CameraError("files source is not open")
         if self._next >= len(self._paths):
@@ -175,12 +234,14 @@ class FilesSource(FrameSource):
             if wait_ns > 0:
                 time.sleep(wait_ns / 1e9)
             self._last_ns = time.monotonic_ns()
-        path = self._paths[self._next]
+        i = self._next
         self._next += 1
-        image = read_image(path)
+        image, how = self._image(i)
+        if self._pool is not None:
+            self._decode_ahead()
         self._frame_id += 1
         self._counts["delivered"] += 1
-        return Frame(image, self._frame_id, time.time_ns(), "ok", {"path": path})
+        return Frame(image, self._frame_id, time.time_ns(), "ok", {"path": self._paths[i], "decoded": how})
 
     def stats(self) -> dict:
         return {**self._counts, "files": len(self._paths)}
