@@ -80,14 +80,17 @@ def test_request_answered_once_values_before_ack(arun):
         await asyncio.sleep(0.1)  # more polls of the same id answer nothing
 
     d = arun(run_with(plc, source, m, body))
-    # Every header write with a new ack id comes right after the values write; each id once.
-    header_writes = [(i, w) for i, (a, w) in enumerate(plc.writes) if a == 100]
+    # Every status write with a new ack id comes right after the values write (the heartbeat
+    # thread's writes of +3 may come between); each id once.
+    writes = [(a, w) for a, w in plc.writes if a != 103]
+    assert all(len(w) == 1 for a, w in plc.writes if a == 103), "the heartbeat writes only its register"
+    header_writes = [(i, w) for i, (a, w) in enumerate(writes) if a == 100]
     first_ack = {}
     for i, w in header_writes:
         first_ack.setdefault(w[1], i)
     for rid in (7, 8):
         i = first_ack[rid]
-        assert plc.writes[i - 1][0] == 104, "values must be written before the acknowledging header"
+        assert writes[i - 1][0] == 104, "values must be written before the acknowledging header"
         busy = [w for j, w in header_writes if j < i and w[0] & Status.BUSY]
         assert busy, "busy must be shown before the answer"
     assert source.n == 2 and d.stats["answered"] == 2
@@ -302,3 +305,30 @@ def test_grab_timeout_and_incomplete_frame(arun):
     d = arun(run_with(plc, source, m, body))
     assert source.opens == 1, "a bad frame is not a lost camera: no reconnect"
     assert d.stats["ok"] == 1
+
+
+def test_a_frame_that_fails_to_load_is_answered(arun):
+    from photopose.errors import InputError
+
+    plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+    grab = source.grab
+    failures = iter([InputError("f1.png", "not a PNG file")])
+
+    def bad_grab(timeout_s=1.0):
+        e = next(failures, None)
+        if e is not None:
+            raise e
+        return grab(timeout_s)
+
+    source.grab = bad_grab
+
+    async def body(d):
+        request(plc, 1)
+        await until(lambda: header(plc).ack_id == 1)
+        assert header(plc).error == ErrorCode.CAMERA and Status.READY in header(plc).status, "answered, not busy forever"
+        assert "f1.png" in d.last["reason"]
+        request(plc, 2)
+        await until(lambda: header(plc).ack_id == 2)
+        assert header(plc).status == Status.READY | Status.RESULT_VALID
+
+    arun(run_with(plc, source, m, body))
