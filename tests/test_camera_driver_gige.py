@@ -391,3 +391,48 @@ def test_grab_cli_opens_by_serial(served):
     assert r.returncode == 2 and "--address is required (or --serial" in r.stderr
     r = run_cli("grab", "--driver", "aravis", "--serial", "CELL7")
     assert r.returncode == 2 and "never broadcasts on every interface" in r.stderr
+
+
+def test_discovery_ignores_malformed_answers(tmp_path):
+    """A device on the wire (127.0.0.3:3956, a UDP socket here) answers each discovery with a
+    truncated packet, another request's id, an error status and a valid answer: only the valid
+    one counts."""
+    import socket
+    import subprocess
+    import threading
+
+    address = "127.0.0.3"
+    r = subprocess.run(["ip", "-4", "addr", "show", "dev", "lo"], capture_output=True, text=True, check=True)
+    if f"inet {address}/" not in r.stdout:
+        subprocess.run(["ip", "addr", "add", f"{address}/8", "dev", "lo"], check=True)
+    registers = bytearray(0xF8)
+    registers[0x24:0x28] = socket.inet_aton(address)
+    registers[0xD8:0xD8 + 6] = b"PYFAKE"
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind((address, 3956))
+    server.settimeout(0.1)
+    stop = threading.Event()
+    commands = []
+
+    def serve():
+        while not stop.is_set():
+            try:
+                command, peer = server.recvfrom(64)
+            except TimeoutError:
+                continue
+            commands.append(command)
+            request_id = command[6:8]
+            good = b"\x00\x00\x00\x03\x00\xf8" + request_id + registers
+            for reply in (good[:100], good[:6] + bytes([command[6] ^ 0xFF, command[7]]) + registers, b"\x80\x01" + good[2:], good):
+                server.sendto(reply, peer)
+
+    thread = threading.Thread(target=serve)
+    thread.start()
+    try:
+        with pytest.raises(CameraError, match=r"no camera with serial OTHER answers GVCP discovery \(found: PYFAKE at 127\.0\.0\.3\)$"):
+            open_source("aravis", serial="OTHER", discovery_addresses=[address], discovery_timeout_s=0.3).open()
+    finally:
+        stop.set()
+        thread.join()
+        server.close()
+    assert len(commands) == 1 and commands[0][:4] == b"\x42\x01\x00\x02"  # one DISCOVERY_CMD, nothing else

@@ -411,8 +411,9 @@ Frame Camera::Grab(double timeout_s) {
   Frame frame;
   if (buffer == nullptr) {
     ++counts_.grab_timeouts;
-    if (device_->control_lost() || !GvcpAnswers(address_, Ms(options_.link_timeout_s)))
-      Lost("no answer on the control channel");
+    if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
+    if (!GvcpAnswers(address_, Ms(options_.link_timeout_s)))
+      Lost("no frame within the timeout, and no answer to a unicast discovery");
     frame.status = FrameStatus::kTimeout;
     return frame;
   }

@@ -105,18 +105,20 @@ bool GvcpAnswers(const std::string& address, int timeout_ms) {
   int fd = socket(AF_INET, SOCK_DGRAM, 0);
   if (fd < 0) return false;
   sockaddr_in to = GvcpAddress(camera.s_addr);
-  bool answered = false;
+  // connect(): an ICMP "port unreachable" then fails the receive at once instead of timing out.
+  bool answered = false, failed = connect(fd, reinterpret_cast<sockaddr*>(&to), sizeof to) != 0;
+  // Sent twice, the second at half time (same request id, as GVCP retries are): one lost UDP
+  // packet must not make a camera "lost".
   const uint16_t id = NextRequestId();
   auto command = GvcpDiscoveryCommand(id);
-  // connect(): an ICMP "port unreachable" then fails the receive at once instead of timing out.
-  if (connect(fd, reinterpret_cast<sockaddr*>(&to), sizeof to) == 0 &&
-      send(fd, command.data(), command.size(), 0) == static_cast<ssize_t>(command.size())) {
+  for (int attempt = 0; attempt < 2 && !answered && !failed; ++attempt) {
+    failed = send(fd, command.data(), command.size(), 0) != static_cast<ssize_t>(command.size());
     pollfd p{fd, POLLIN, 0};
     uint8_t reply[600];
-    while (!answered && poll(&p, 1, timeout_ms) == 1) {
+    while (!answered && !failed && poll(&p, 1, (timeout_ms + 1) / 2) == 1) {
       ssize_t n = recv(fd, reply, sizeof reply, 0);
-      if (n < 0) break;
-      answered = ParseGvcpDiscoveryAck(reply, static_cast<size_t>(n), id).has_value();
+      failed = n < 0;
+      if (!failed) answered = ParseGvcpDiscoveryAck(reply, static_cast<size_t>(n), id).has_value();
     }
   }
   close(fd);

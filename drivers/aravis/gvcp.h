@@ -27,7 +27,8 @@ struct DiscoveryAck {
 // other packet (another request's answer, an error status, another command, truncated).
 std::optional<DiscoveryAck> ParseGvcpDiscoveryAck(const uint8_t* data, size_t size, uint16_t request_id);
 
-// Sends one discovery to address:3956 and waits up to timeout_ms for the answer.
+// Sends a discovery to address:3956 (again after timeout_ms / 2) and waits up to timeout_ms
+// for the answer.
 bool GvcpAnswers(const std::string& address, int timeout_ms);
 
 // Where discovery looks: each of `unicast` gets one DISCOVERY_CMD; with `interface_address` (a
