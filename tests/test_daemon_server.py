@@ -108,3 +108,35 @@ def test_server_mode_registers_outside_the_map_are_refused(arun):
             client.close()
 
     arun(serve(body))
+
+
+def test_server_mode_port_taken_then_free(arun, caplog):
+    import logging
+    import socket
+
+    async def main():
+        blocker = socket.socket()
+        blocker.bind(("127.0.0.1", 0))
+        blocker.listen()
+        port = blocker.getsockname()[1]
+        regmap = RegisterMap(0, 100, "ABCD")
+        link = ServedRegisters("127.0.0.1", port, 0, 100)
+        d = Daemon(Settings(regmap, poll_s=0.005, reconnect_max_s=0.2), link, fakes.FakeSource([fakes.blank()]), FakeMeasurer())
+        stop = asyncio.Event()
+        task = asyncio.create_task(d.run(stop))
+        try:
+            await asyncio.sleep(0.3)
+            assert not d.plc_up and not d.snapshot()["plc_connected"]
+            blocker.close()
+            await until(lambda: d.plc_up, timeout=5)
+            async with MockPlcClient("127.0.0.1", port) as plc:
+                await until(lambda: plc.result().ready)
+                assert (await plc.wait_answer(plc.request(POSE), timeout_s=3)).result.valid
+        finally:
+            blocker.close()
+            stop.set()
+            await task
+
+    with caplog.at_level(logging.WARNING, logger="photopose.daemon"):
+        arun(main())
+    assert any("PLC connect failed" in r.getMessage() and r.levelno == logging.WARNING for r in caplog.records)

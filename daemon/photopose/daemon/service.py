@@ -307,7 +307,9 @@ class Daemon:
                     await self._connect_plc()
                 except _PLC_ERRORS as e:
                     delay = backoff()
-                    log.debug("PLC connect failed (%s), retry in %.1f s", e, delay)
+                    # A PLC not there yet is routine; our own server unable to listen is not.
+                    level = logging.WARNING if getattr(self.plc, "local", False) else logging.DEBUG
+                    log.log(level, "PLC connect failed (%s), retry in %.1f s", e, delay, extra={"event": "plc_connect_failed"})
                     await asyncio.sleep(delay)
                     continue
                 backoff.reset()
