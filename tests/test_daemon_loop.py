@@ -16,6 +16,10 @@ from photopose.daemon.measure import Outcome
 from photopose.daemon.registers import ErrorCode, RegisterMap, Status, Values
 from photopose.daemon.service import Daemon, Settings
 
+# Each test takes seconds: a wait that never ends fails here, with every thread's stack, not
+# at the suite's 600 s.
+pytestmark = pytest.mark.timeout(60)
+
 REGMAP = RegisterMap(0, 100, "CDAB")
 
 

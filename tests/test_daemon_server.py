@@ -10,6 +10,7 @@ import asyncio
 import math
 
 import numpy as np
+import pytest
 
 import daemon_fakes as fakes
 from photopose.daemon.registers import ErrorCode, RegisterMap, Status
@@ -17,6 +18,8 @@ from photopose.daemon.served import ServedRegisters
 from photopose.daemon.service import Daemon, Settings
 from photopose_mocks.plc import MockPlcClient
 from test_daemon_loop import FakeMeasurer, until
+
+pytestmark = pytest.mark.timeout(60)  # see test_daemon_loop
 
 POSE = np.array([1000.0, -250.0, 400.0, 179.0, 1.5, -90.0])
 

@@ -6,12 +6,16 @@ from __future__ import annotations
 
 import asyncio
 
+import pytest
+
 import daemon_fakes as fakes
 from photopose.daemon.registers import ErrorCode, Status
 from photopose.daemon.service import Daemon, Settings
 from photopose.drivers.tracker import open_tracker
 from photopose_mocks.tracker import MockTracker
 from test_daemon_loop import REGMAP, FakeMeasurer, header, request, until
+
+pytestmark = pytest.mark.timeout(60)  # see test_daemon_loop
 
 POSE = (100.0, 200.0, 300.0, 1.0, 2.0, 3.0)
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
+import pytest
 
 import daemon_fakes as fakes
 from photopose.daemon.registers import RegisterMap, Status
@@ -15,6 +16,8 @@ from photopose.daemon.service import Daemon, Settings
 from photopose.drivers.modbus import ModbusClient
 from photopose_mocks.plc import MockPlc
 from test_daemon_loop import FakeMeasurer, until
+
+pytestmark = pytest.mark.timeout(60)  # see test_daemon_loop
 
 POSE = (1000.0, -250.0, 400.0, 179.0, 1.5, -90.0)
 
