@@ -322,6 +322,9 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
     paths, images = served
     camera = MockGigECamera(paths).start()
     try:
+        with open_source("aravis", address=ADDRESS):  # GLib's first use starts a thread for good
+            pass
+        native_threads = len(os.listdir("/proc/self/task"))  # a closed live camera leaves none
         with open_source("aravis", address=ADDRESS, trigger=trigger, link_timeout_s=0.2, reconnect_min_s=0.1) as src:
             assert all(src.grab(2.0).ok for _ in range(2))
             camera.kill()
@@ -336,6 +339,14 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
             assert src.stats()["lost"] == 1
     finally:
         camera.stop()
+    if trigger != "software":
+        return
+    # The lost device's teardown and the trigger still waiting for its ack run on detached
+    # threads (Aravis's retries: stopping the stream, leaving control): they end, ~7 s here.
+    deadline = time.monotonic() + 15.0
+    while len(os.listdir("/proc/self/task")) > native_threads and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(os.listdir("/proc/self/task")) <= native_threads
 
 
 def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_path):
