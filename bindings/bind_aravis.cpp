@@ -28,6 +28,7 @@ py::dict InfoDict(const Info& i) {
   py::dict d;
   d["address"] = i.address, d["vendor"] = i.vendor, d["model"] = i.model, d["serial"] = i.serial, d["pixel_format"] = i.pixel_format;
   d["trigger"] = i.trigger, d["trigger_selector"] = i.trigger_selector, d["trigger_edge"] = i.trigger_edge, d["heartbeat_timeout_ms"] = i.heartbeat_timeout_ms;
+  d["has_control"] = i.has_control;
   d["width"] = i.width, d["height"] = i.height, d["x"] = i.x, d["y"] = i.y;
   d["packet_size"] = i.packet_size, d["exposure_us"] = i.exposure_us, d["gain"] = i.gain;
   d["frame_rate_hz"] = i.frame_rate_hz, d["payload_bytes"] = i.payload_bytes;

@@ -385,7 +385,11 @@ def test_heartbeat_timeout_is_written_and_aravis_heartbeat_keeps_control(served)
     paths, images = served
     with MockGigECamera(paths), open_source("aravis", address=ADDRESS, heartbeat_timeout_ms=1500) as src:
         assert src.info()["heartbeat_timeout_ms"] == 1500  # read back over GVCP
-        time.sleep(2.5)  # longer than the camera's timeout: only Aravis's 1 s heartbeat keeps control
+        assert src.info()["has_control"]
+        # Longer than the camera's timeout: only Aravis's heartbeat keeps control (the fake
+        # releases a controller silent for longer at the next packet, which is this read).
+        time.sleep(2.5)
+        assert src.info()["has_control"]
         frame = src.grab(2.0)
         assert frame.ok and which(frame.image, images) >= 0
         assert src.stats()["lost"] == 0
@@ -447,3 +451,39 @@ def test_discovery_ignores_malformed_answers(tmp_path):
         thread.join()
         server.close()
     assert len(commands) == 1 and commands[0][:4] == b"\x42\x01\x00\x02"  # one DISCOVERY_CMD, nothing else
+
+
+_SILENT_CONTROLLER = """
+import os, signal, subprocess, sys, time
+from photopose.drivers.camera import CameraError, open_source
+from photopose_mocks.gige_camera import MockGigECamera
+with MockGigECamera(sys.argv[1:]), open_source("aravis", address="127.0.0.1", heartbeat_timeout_ms=1500, reconnect_min_s=0.1) as src:
+    assert src.grab(2.0).ok
+    waker = subprocess.Popen(["sh", "-c", f"sleep 2.5; kill -CONT {os.getpid()}"])
+    os.kill(os.getpid(), signal.SIGSTOP)  # all of this process, Aravis's heartbeat too, falls silent
+    waker.wait()
+    events = []
+    for _ in range(6):
+        try:
+            events.append(src.grab(2.0).status)
+        except CameraError as e:
+            events.append(str(e))
+    print(repr((events, src.stats()["lost"], src.stats()["reconnects"], src.info()["has_control"])))
+"""
+
+
+def test_control_taken_away_by_the_heartbeat_timeout_is_reported_and_recovered(served):
+    """The camera drops a controller silent for longer than its heartbeat timeout (a frozen PC
+    program); Aravis's control-lost signal then ends the next grab and the driver reconnects.
+    Run in a child process, which stops itself (SIGSTOP) for 2.5 s."""
+    import ast
+    import subprocess
+    import sys
+
+    paths, _ = served
+    r = subprocess.run([sys.executable, "-c", _SILENT_CONTROLLER, *map(str, paths)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    events, lost, reconnects, has_control = ast.literal_eval(r.stdout.strip().splitlines()[-1])
+    # The first grab may still get its frame before the heartbeat thread has found out.
+    assert any("control channel lost" in e for e in events[:2]), events
+    assert events[-3:] == ["ok"] * 3 and lost == 1 and reconnects == 1 and has_control

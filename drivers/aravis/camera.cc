@@ -17,8 +17,8 @@
 namespace photopose::aravis {
 namespace {
 
-// GigE Vision bootstrap register: heartbeat timeout in ms.
-constexpr uint32_t kHeartbeatTimeoutRegister = 0x0938;
+// GigE Vision bootstrap registers: heartbeat timeout in ms, control channel privilege (CCP).
+constexpr uint32_t kHeartbeatTimeoutRegister = 0x0938, kControlPrivilegeRegister = 0x0A00;
 // A wait for a frame is cut in slices this long to notice Aravis's control-lost signal.
 constexpr double kWaitSliceS = 0.05;
 
@@ -245,6 +245,10 @@ Info Device::ReadInfo() {
   guint32 heartbeat_ms = 0;
   if (arv_device_read_register(device_, kHeartbeatTimeoutRegister, &heartbeat_ms, &error))
     info.heartbeat_timeout_ms = static_cast<int>(heartbeat_ms);
+  if (error) g_clear_error(&error);
+  guint32 privilege = 0;  // bit 0 exclusive access, bit 1 control access
+  if (arv_device_read_register(device_, kControlPrivilegeRegister, &privilege, &error))
+    info.has_control = (privilege & 0x3) != 0;
   if (error) g_clear_error(&error);
   return info;
 }

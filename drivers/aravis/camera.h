@@ -44,6 +44,7 @@ struct Stats {
 struct Info {
   std::string address, vendor, model, serial, pixel_format, trigger, trigger_selector, trigger_edge;
   int width = 0, height = 0, x = 0, y = 0, packet_size = 0, heartbeat_timeout_ms = 0;
+  bool has_control = false;  // the camera's control channel privilege register grants control
   double exposure_us = 0, gain = 0, frame_rate_hz = 0;
   int64_t payload_bytes = 0;
 };
