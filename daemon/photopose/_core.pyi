@@ -124,6 +124,8 @@ class Camera:
     def intrinsic_names(self) -> list[str]: ...
     @property
     def focal_px(self) -> float: ...
+    @property
+    def fold_r2(self) -> float: ...
     def project(self, points_P: npt.ArrayLike) -> Array: ...
     def project_jacobian(self, point_P: npt.ArrayLike) -> Optional[tuple[Array, Array, Array]]: ...
     def distort(self, normalized: npt.ArrayLike) -> Array: ...
@@ -139,6 +141,7 @@ class ResectionOptions:
     ransac_confidence: float
     ransac_seed: int
     match_plain: bool
+    min_coded_with_prior: int
     plain_gate_px: float
     plain_ambiguity_ratio: float
     ambiguity_rms_ratio: float
@@ -157,6 +160,7 @@ class ResectionSummary:
     n_id_matches: int
     n_plain_matches: int
     n_unknown_ids: int
+    n_beyond_fold: int
     duplicate_ids: list[int]
     ransac_iterations: int
     lm_iterations: int
@@ -307,11 +311,12 @@ class AravisFrame:
     def image(self) -> Optional[np.ndarray]: ...  # views the pool buffer, no copy
 
 class AravisCamera:
-    def __init__(self, *, address: str, serial: str = "", interface_address: str = "", pixel_format: str = "Mono8",
+    def __init__(self, *, address: str = "", serial: str = "", discovery_addresses: list[str] = ...,
+                 discovery_interface: str = "", discovery_timeout_s: float = 1.0, interface_address: str = "", pixel_format: str = "Mono8",
                  exposure_us: Optional[float] = None, gain: Optional[float] = None, frame_rate_hz: Optional[float] = None,
                  roi: list[int] = ..., packet_size: int = 0, trigger: str = "software", trigger_line: str = "Line0",
                  trigger_edge: str = "rising", n_buffers: int = 8, reconnect_min_s: float = 0.2,
-                 reconnect_max_s: float = 5.0) -> None: ...
+                 reconnect_max_s: float = 5.0, link_timeout_s: float = 0.3, heartbeat_timeout_ms: int = 0) -> None: ...
     def open(self) -> None: ...
     def close(self) -> None: ...
     def grab(self, timeout_s: float) -> AravisFrame: ...
@@ -319,3 +324,5 @@ class AravisCamera:
     def info(self) -> dict: ...
     @property
     def connected(self) -> bool: ...
+    @property
+    def address(self) -> str: ...  # in use; found by discovery when opened by serial

@@ -20,17 +20,32 @@ def camera_settings(cam: dict) -> dict:
     return dict(cam["settings"], **({"glob": cam["path"]} if cam["driver"] == "files" else {}))
 
 
+def open_camera(driver: str, calibration, settings: dict):
+    """The configured frame source (not yet opened); ValueError names a bad setting. "mock"
+    is the simulated cell rendering the calibration's field (photopose.daemon.simcamera)."""
+    if driver == "mock":
+        from photopose.daemon.simcamera import SimulatedCamera
+
+        return SimulatedCamera(calibration, **settings)
+    from photopose.drivers.camera import open_source
+
+    return open_source(driver, **settings)
+
+
 def build(config: Config, *, plc=None, source=None) -> Daemon:
     """The daemon of a config; `plc` and `source` replace the configured drivers (the demo
     shares its mock camera with the simulated robot)."""
-    from photopose.drivers.camera import open_source
     from photopose.drivers.modbus import ModbusClient
 
     p = config.plc
-    if plc is None:
+    if plc is None and p["mode"] == "server":
+        from photopose.daemon.served import ServedRegisters
+
+        plc = ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+    elif plc is None:
         plc = ModbusClient(p["host"], port=p["port"], unit=p["unit"], timeout_s=p["timeout_ms"] / 1e3)
     if source is None:
-        source = open_source(config.camera["driver"], **camera_settings(config.camera))
+        source = open_camera(config.camera["driver"], config.calibration["loaded"], camera_settings(config.camera))
     diag = config.diagnostics
     diagnostics = Diagnostics(diag["dir"], int(diag["max_mb"] * 1e6)) if diag["dir"] else None
     st = config.status
@@ -46,8 +61,9 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
 
 def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
     """Tells the PLC (when its own settings are valid) that the configuration is bad:
-    status fault, error 5, no ready. Best effort, one attempt."""
-    if text_plc is None or any(key.startswith("plc.") for key, _, _ in error.errors):
+    status fault, error 5, no ready. Best effort, one attempt. Not in server mode: there the
+    PLC finds no server listening."""
+    if text_plc is None or text_plc.get("mode") != "client" or any(key.startswith("plc.") for key, _, _ in error.errors):
         return False
     from photopose.drivers.modbus import ModbusClient, ModbusError
 
