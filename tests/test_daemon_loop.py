@@ -336,3 +336,23 @@ def test_a_frame_that_fails_to_load_is_answered(arun):
         assert header(plc).status == Status.READY | Status.RESULT_VALID
 
     arun(run_with(plc, source, m, body))
+
+
+def test_stop_is_never_lost_in_continuous_mode(arun):
+    """The stream loop is cancelled while measurements complete back to back: in Python 3.11
+    asyncio.wait_for dropped such a cancellation, and the stop then waited forever (the stall
+    of a whole test run). Every one of many stops must end the daemon at once."""
+
+    async def main():
+        for attempt in range(15):
+            plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+            request(plc, 0, command=0)
+            d = Daemon(Settings(REGMAP, poll_s=0.005, mode="continuous"), plc, source, m)
+            stop = asyncio.Event()
+            task = asyncio.create_task(d.run(stop))
+            await until(lambda: d.stats["ok"] >= 3 + attempt % 4, timeout=10)
+            stop.set()
+            done, _ = await asyncio.wait([task], timeout=10)
+            assert done, f"stop {attempt} lost: the daemon still runs"
+
+    arun(main(), timeout=50)

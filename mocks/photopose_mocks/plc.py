@@ -155,9 +155,10 @@ class _PlcSide:
             return next((a for a in self._state.answers if a.request_id == request_id), None)
 
         async with self._answered:
-            try:
-                await asyncio.wait_for(self._answered.wait_for(found), timeout_s)
-            except asyncio.TimeoutError:
+            try:  # asyncio.timeout, not wait_for, which in Python 3.11 can lose a cancellation
+                async with asyncio.timeout(timeout_s):
+                    await self._answered.wait_for(found)
+            except TimeoutError:
                 raise TimeoutError(f"mock PLC: no answer to request {request_id} within {timeout_s} s "
                                    f"(acknowledged id is {self.result().ack_id})") from None
         return found()
@@ -413,7 +414,7 @@ class MockPlcClient(_PlcSide):
     async def _poll(self) -> None:
         from pymodbus.exceptions import ModbusException
 
-        while True:
+        while self._task is not None:  # stop() clears it: the loop ends even if pymodbus swallowed the cancel
             try:
                 while self._outbox:
                     words = self._outbox[0]
@@ -436,7 +437,8 @@ class MockPlcClient(_PlcSide):
     async def _call(self, coro):
         from pymodbus.exceptions import ModbusException
 
-        rr = await asyncio.wait_for(coro, self.timeout_s * 2)
+        async with asyncio.timeout(self.timeout_s * 2):
+            rr = await coro
         if rr.isError():
             raise ModbusException(f"mock PLC client: {rr}")
         return rr
@@ -482,8 +484,9 @@ async def _run(args) -> dict:
             except TimeoutError as exc:
                 print(json.dumps({"request_id": rid, "missed": str(exc)}), flush=True)
             try:
-                await asyncio.wait_for(stop.wait(), 1.0 / args.rate_hz)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(1.0 / args.rate_hz):
+                    await stop.wait()
+            except TimeoutError:
                 pass
         return plc.report()
 

@@ -32,6 +32,10 @@ from photopose.drivers.modbus import ModbusError
 log = logging.getLogger("photopose.daemon")
 
 _PLC_ERRORS = (ModbusError, OSError)
+# Timeouts use `async with asyncio.timeout()`, never asyncio.wait_for: in Python 3.11,
+# wait_for drops a cancellation that arrives as its awaitable completes, so a task cancelled
+# at that moment (the stream loop on stop) runs on and the stop waits for it forever. The
+# loops also end on `_stopping`, in case a driver's own wait_for swallows the cancellation.
 HEARTBEAT_S = 0.05  # well inside the 200 ms the PLC may rely on, even on a loaded PC
 SHUTDOWN_S = 5.0  # the longest a stop waits for one link to close or one worker to finish
 
@@ -234,7 +238,7 @@ class Daemon:
         try:
             await stop.wait()
         finally:
-            self._stopping = True  # a camera lost from now on is not reopened
+            self._stopping = True  # every loop ends; a camera lost from now on is not reopened
             tasks.append(self._camera_task)
             for t in tasks:
                 t.cancel()
@@ -250,8 +254,9 @@ class Daemon:
             await asyncio.gather(*self._tracker_tasks, return_exceptions=True)
             if self.tracker is not None:
                 try:
-                    await asyncio.wait_for(self.tracker.close(), SHUTDOWN_S)
-                except asyncio.TimeoutError:
+                    async with asyncio.timeout(SHUTDOWN_S):
+                        await self.tracker.close()
+                except TimeoutError:
                     log.warning("closing the tracker took longer than %.0f s", SHUTDOWN_S)
             if server is not None:
                 await server.close()
@@ -261,17 +266,19 @@ class Daemon:
         self._heartbeat.stop()  # before the last status write: a stopped daemon does not beat
         if self.plc_up:
             try:  # tell the PLC we are gone: no READY, heartbeat stops
-                if self._pending_values is not None:
-                    await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values), 2.0)
-                h = self._header()
-                header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
-                await asyncio.wait_for(self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(header)), 2.0)
-            except (asyncio.TimeoutError, *_PLC_ERRORS):
+                async with asyncio.timeout(4.0):
+                    if self._pending_values is not None:
+                        await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
+                    h = self._header()
+                    header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
+                    await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(header))
+            except (TimeoutError, *_PLC_ERRORS):
                 pass
         loop = asyncio.get_running_loop()
         for ex, fn in ((self._plc_exec, self.plc.close), (self._cam_exec, self.source.close)):
             try:
-                await asyncio.wait_for(loop.run_in_executor(ex, fn), SHUTDOWN_S)
+                async with asyncio.timeout(SHUTDOWN_S):
+                    await loop.run_in_executor(ex, fn)
             except Exception as e:  # closing is best effort; the process is ending
                 log.warning("closing %s: %s", fn, e)
         # Bounded: a worker stuck in a driver call must not hang the stop. The executors are
@@ -301,7 +308,7 @@ class Daemon:
     async def _plc_loop(self) -> None:
         backoff = Backoff(0.1, self.s.reconnect_max_s)
         regmap = self.s.regmap
-        while True:
+        while not self._stopping:
             if not self.plc_up:
                 try:
                     await self._connect_plc()
@@ -436,9 +443,9 @@ class Daemon:
         image = frame.image
         prior = self._prior(commanded)
         try:
-            outcome = await asyncio.wait_for(loop.run_in_executor(self._work_exec, self.measurer.measure, image, commanded, prior),
-                                             self.s.measure_timeout_s)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(self.s.measure_timeout_s):
+                outcome = await loop.run_in_executor(self._work_exec, self.measurer.measure, image, commanded, prior)
+        except TimeoutError:
             return Outcome.failed(ErrorCode.TIMEOUT, f"measurement took longer than {self.s.measure_timeout_s:.3f} s")
         except Exception as e:  # a bug must become a fault the PLC sees, not a dead loop
             log.exception("measurement raised")
@@ -462,7 +469,7 @@ class Daemon:
         """Continuous mode: measure back to back at camera rate, each result acknowledged
         with the next sequence number in the acknowledged-id register."""
         seq = self.ack_id
-        while True:
+        while not self._stopping:
             if self.device_error() or not self.plc_up:
                 await asyncio.sleep(0.05)
                 continue
@@ -489,7 +496,7 @@ class Daemon:
         loop = asyncio.get_running_loop()
         backoff = Backoff(0.2, self.s.reconnect_max_s)
         await self._sync()
-        while True:
+        while not self._stopping:
             try:
                 await loop.run_in_executor(self._cam_exec, self.source.close)
                 await loop.run_in_executor(self._cam_exec, self.source.open)
@@ -498,6 +505,8 @@ class Daemon:
                 delay = backoff()
                 log.warning("camera open failed (%s), retry in %.1f s", e, delay, extra={"event": "camera_open_failed"})
                 await asyncio.sleep(delay)
+        else:  # stopping: the camera was not opened
+            return
         self.camera_error = ErrorCode.NONE
         log.info("camera open", extra={"event": "camera_open"})
         await self._sync()
@@ -509,7 +518,7 @@ class Daemon:
         from photopose.drivers.tracker import TrackerError
 
         backoff = Backoff(0.2, self.s.reconnect_max_s)
-        while True:
+        while not self._stopping:
             try:
                 await self.tracker.open()
                 break
@@ -518,7 +527,7 @@ class Daemon:
                 log.warning("tracker open failed (%s), retry in %.1f s", e, delay, extra={"event": "tracker_open_failed"})
                 await asyncio.sleep(delay)
         was = None
-        while True:
+        while not self._stopping:
             now = self.tracker.connected
             if now != was:
                 log.log(logging.INFO if now else logging.WARNING, "tracker %s", "connected" if now else "link lost",
