@@ -322,6 +322,9 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
     paths, images = served
     camera = MockGigECamera(paths).start()
     try:
+        with open_source("aravis", address=ADDRESS):  # GLib's first use starts a thread for good
+            pass
+        native_threads = len(os.listdir("/proc/self/task"))  # a closed live camera leaves none
         with open_source("aravis", address=ADDRESS, trigger=trigger, link_timeout_s=0.2, reconnect_min_s=0.1) as src:
             assert all(src.grab(2.0).ok for _ in range(2))
             camera.kill()
@@ -336,6 +339,14 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
             assert src.stats()["lost"] == 1
     finally:
         camera.stop()
+    if trigger != "software":
+        return
+    # The lost device's teardown and the trigger still waiting for its ack run on detached
+    # threads (Aravis's retries: stopping the stream, leaving control): they end, ~7 s here.
+    deadline = time.monotonic() + 15.0
+    while len(os.listdir("/proc/self/task")) > native_threads and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert len(os.listdir("/proc/self/task")) <= native_threads
 
 
 def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_path):
@@ -374,7 +385,11 @@ def test_heartbeat_timeout_is_written_and_aravis_heartbeat_keeps_control(served)
     paths, images = served
     with MockGigECamera(paths), open_source("aravis", address=ADDRESS, heartbeat_timeout_ms=1500) as src:
         assert src.info()["heartbeat_timeout_ms"] == 1500  # read back over GVCP
-        time.sleep(2.5)  # longer than the camera's timeout: only Aravis's 1 s heartbeat keeps control
+        assert src.info()["has_control"]
+        # Longer than the camera's timeout: only Aravis's heartbeat keeps control (the fake
+        # releases a controller silent for longer at the next packet, which is this read).
+        time.sleep(2.5)
+        assert src.info()["has_control"]
         frame = src.grab(2.0)
         assert frame.ok and which(frame.image, images) >= 0
         assert src.stats()["lost"] == 0
@@ -391,3 +406,84 @@ def test_grab_cli_opens_by_serial(served):
     assert r.returncode == 2 and "--address is required (or --serial" in r.stderr
     r = run_cli("grab", "--driver", "aravis", "--serial", "CELL7")
     assert r.returncode == 2 and "never broadcasts on every interface" in r.stderr
+
+
+def test_discovery_ignores_malformed_answers(tmp_path):
+    """A device on the wire (127.0.0.3:3956, a UDP socket here) answers each discovery with a
+    truncated packet, another request's id, an error status and a valid answer: only the valid
+    one counts."""
+    import socket
+    import subprocess
+    import threading
+
+    address = "127.0.0.3"
+    r = subprocess.run(["ip", "-4", "addr", "show", "dev", "lo"], capture_output=True, text=True, check=True)
+    if f"inet {address}/" not in r.stdout:
+        subprocess.run(["ip", "addr", "add", f"{address}/8", "dev", "lo"], check=True)
+    registers = bytearray(0xF8)
+    registers[0x24:0x28] = socket.inet_aton(address)
+    registers[0xD8:0xD8 + 6] = b"PYFAKE"
+    server = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    server.bind((address, 3956))
+    server.settimeout(0.1)
+    stop = threading.Event()
+    commands = []
+
+    def serve():
+        while not stop.is_set():
+            try:
+                command, peer = server.recvfrom(64)
+            except TimeoutError:
+                continue
+            commands.append(command)
+            request_id = command[6:8]
+            good = b"\x00\x00\x00\x03\x00\xf8" + request_id + registers
+            for reply in (good[:100], good[:6] + bytes([command[6] ^ 0xFF, command[7]]) + registers, b"\x80\x01" + good[2:], good):
+                server.sendto(reply, peer)
+
+    thread = threading.Thread(target=serve)
+    thread.start()
+    try:
+        with pytest.raises(CameraError, match=r"no camera with serial OTHER answers GVCP discovery \(found: PYFAKE at 127\.0\.0\.3\)$"):
+            open_source("aravis", serial="OTHER", discovery_addresses=[address], discovery_timeout_s=0.3).open()
+    finally:
+        stop.set()
+        thread.join()
+        server.close()
+    assert len(commands) == 1 and commands[0][:4] == b"\x42\x01\x00\x02"  # one DISCOVERY_CMD, nothing else
+
+
+_SILENT_CONTROLLER = """
+import os, signal, subprocess, sys, time
+from photopose.drivers.camera import CameraError, open_source
+from photopose_mocks.gige_camera import MockGigECamera
+with MockGigECamera(sys.argv[1:]), open_source("aravis", address="127.0.0.1", heartbeat_timeout_ms=1500, reconnect_min_s=0.1) as src:
+    assert src.grab(2.0).ok
+    waker = subprocess.Popen(["sh", "-c", f"sleep 2.5; kill -CONT {os.getpid()}"])
+    os.kill(os.getpid(), signal.SIGSTOP)  # all of this process, Aravis's heartbeat too, falls silent
+    waker.wait()
+    events = []
+    for _ in range(6):
+        try:
+            events.append(src.grab(2.0).status)
+        except CameraError as e:
+            events.append(str(e))
+    print(repr((events, src.stats()["lost"], src.stats()["reconnects"], src.info()["has_control"])))
+"""
+
+
+def test_control_taken_away_by_the_heartbeat_timeout_is_reported_and_recovered(served):
+    """The camera drops a controller silent for longer than its heartbeat timeout (a frozen PC
+    program); Aravis's control-lost signal then ends the next grab and the driver reconnects.
+    Run in a child process, which stops itself (SIGSTOP) for 2.5 s."""
+    import ast
+    import subprocess
+    import sys
+
+    paths, _ = served
+    r = subprocess.run([sys.executable, "-c", _SILENT_CONTROLLER, *map(str, paths)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    events, lost, reconnects, has_control = ast.literal_eval(r.stdout.strip().splitlines()[-1])
+    # The first grab may still get its frame before the heartbeat thread has found out.
+    assert any("control channel lost" in e for e in events[:2]), events
+    assert events[-3:] == ["ok"] * 3 and lost == 1 and reconnects == 1 and has_control
