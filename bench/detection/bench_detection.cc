@@ -2,8 +2,9 @@
 // SimpleBlobDetector and with threshold + findContours + fitEllipse, on the shared samples
 // (2448x2048, 8-bit, with truth), on a 4096x3000 mosaic of them and on 16-bit versions
 // (Mono12 and Mono16 range). One thread. The methods run interleaved (one run of each in
-// turn), so a load change on the shared machine hits all of them alike; besides the wall time
-// each run's thread CPU time is taken, which waiting for a core does not inflate.
+// turn), so a load change on the shared machine hits all of them alike, and speed-ups are
+// medians of per-round ratios; besides the wall time each run's thread CPU time is taken,
+// which waiting for a core does not inflate.
 // Usage: bench_detection [SAMPLES_DIR] [runs]
 #include <malloc.h>
 #include <sys/resource.h>
@@ -250,17 +251,25 @@ int main(int argc, char** argv) {
       return f.truth < 0 ? std::pair<double, int>(NAN, 0) : Accuracy(p, truth[f.truth].second);
     };
     const int nt = f.truth < 0 ? 0 : static_cast<int>(truth[f.truth].second.size());
-    const auto row = [&](const char* name, const char* method, const Timing& tm, const std::vector<Point>& p, bool ratio) {
+    // "ours faster": the median over rounds of the method's time over ours in the same round
+    // (paired: a load change during the run hits both sides of a ratio alike).
+    const auto paired = [&](const Timing& tm, int every, bool cpu) {
+      std::vector<double> r;
+      for (std::size_t k = 0; k < tm.wall_ms.size(); ++k)
+        r.push_back(cpu ? tm.cpu_ms[k] / t[0].cpu_ms[k * every] : tm.wall_ms[k] / t[0].wall_ms[k * every]);
+      return Median(r);
+    };
+    const auto row = [&](const char* name, const char* method, const Timing& tm, const std::vector<Point>& p, int every) {
       const auto r = acc(p);
       const double mn = *std::min_element(tm.wall_ms.begin(), tm.wall_ms.end());
       char faster[32] = "";
-      if (ratio) std::snprintf(faster, sizeof faster, "%.1fx (cpu %.1fx)", tm.wall() / t[0].wall(), tm.cpu() / t[0].cpu());
+      if (every) std::snprintf(faster, sizeof faster, "%.1fx (cpu %.1fx)", paired(tm, every, false), paired(tm, every, true));
       std::printf("%-29s %-10s %9.2f %8.2f %9.2f %8zu %10.4f %4d/%-3d %14s\n", name, method, tm.wall(), mn, tm.cpu(), p.size(),
                   r.first, r.second, nt, faster);
     };
-    row(f.name.c_str(), "photopose", t[0], a, false);
-    if (blob_ok) row("", "blob", t[2], b, true);
-    row("", "contours", t[1], c, true);
+    row(f.name.c_str(), "photopose", t[0], a, 0);
+    if (blob_ok) row("", "blob", t[2], b, 5);
+    row("", "contours", t[1], c, 1);
   }
 
   // Memory: a fresh Detector grows its buffers on the first frames of each size, then holds
