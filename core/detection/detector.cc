@@ -215,11 +215,34 @@ void Ramp(T* out, int xa, int xb, RampPiece q, float top) {
 // Rank of the median as Percentile(·, 0.5) takes it.
 inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
 
+// The element of rank round(q·(n − 1)), exactly as nth_element finds it, but decided bit by bit
+// like SelectKth on order-preserving integer keys of the floats (nth_element's mispredictions
+// cost ring reading a third of its time). Overwrites the range with the keys.
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
-  float* nth = begin + static_cast<std::ptrdiff_t>(q * (end - begin - 1) + 0.5);
-  std::nth_element(begin, nth, end);
-  return *nth;
+  const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
+  std::uint32_t* key = reinterpret_cast<std::uint32_t*>(begin);
+  std::uint32_t all_or = 0, all_and = ~0u;
+  for (int i = 0; i < n; ++i) {
+    std::uint32_t b;
+    std::memcpy(&b, begin + i, 4);
+    b = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
+    key[i] = b;
+    all_or |= b, all_and &= b;
+  }
+  const std::uint32_t differ = all_or ^ all_and;  // above its top bit all keys agree
+  const int top = differ ? 31 - __builtin_clz(differ) : -1;
+  std::uint32_t ans = top < 0 ? all_and : top == 31 ? 0 : all_and & ~((2u << top) - 1);
+  for (int b = top; b >= 0; --b) {
+    const std::uint32_t t = ans | (1u << b);
+    int below = 0;
+    for (int i = 0; i < n; ++i) below += key[i] < t;
+    if (below <= k) ans = t;
+  }
+  ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
+  float out;
+  std::memcpy(&out, &ans, 4);
+  return out;
 }
 
 }  // namespace
