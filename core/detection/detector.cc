@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <type_traits>
 
 #ifdef __SSE2__
 #include <emmintrin.h>
@@ -973,12 +974,16 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
       int ib, ie;
       if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) continue;
       const T* row = im.data + y * im.stride;
-      std::int64_t n = 0, si = 0, sx = 0, sxi = 0;
-      for (int x = ib; x <= ie; ++x) {
-        const int v = row[x], on = v > floor_bg;
-        n += on, si += on * v, sx += on * x, sxi += static_cast<std::int64_t>(on * v) * x;
+      // 32-bit sums with x from the span's start vectorise; Σ v·dx needs 64 bits for 16-bit pixels.
+      using Moment = std::conditional_t<sizeof(T) == 1, std::int32_t, std::int64_t>;
+      std::int32_t n = 0, si = 0, sdx = 0;
+      Moment sdxi = 0;
+      for (int dx = 0; dx <= ie - ib; ++dx) {
+        const std::int32_t v = row[ib + dx], on = v > floor_bg;
+        n += on, si += on * v, sdx += on * dx, sdxi += static_cast<Moment>(on * v) * dx;
       }
       const double row_w = si - bg * n;
+      const double sx = sdx + static_cast<double>(ib) * n, sxi = sdxi + static_cast<double>(ib) * si;
       sw += row_w, swx += sxi - bg * sx, swy += row_w * y;
     }
     if (!(sw > 0)) break;
