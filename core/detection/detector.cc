@@ -132,10 +132,12 @@ struct Affine {
 // fewer than k + 1 values below it. Branch-free inner loops; a quickselect on noisy samples
 // mispredicts about every other comparison, which cost most of the background's time.
 inline int SelectKth(const std::uint16_t* v, int n, int k) {
-  unsigned all = 0;
-  for (int i = 0; i < n; ++i) all |= v[i];
-  unsigned ans = 0;
-  for (int b = all ? 31 - __builtin_clz(all) : -1; b >= 0; --b) {
+  unsigned all_or = 0, all_and = 0xffff;
+  for (int i = 0; i < n; ++i) all_or |= v[i], all_and &= v[i];
+  const unsigned differ = all_or ^ all_and;  // above its top bit all values agree
+  const int top = differ ? 31 - __builtin_clz(differ) : -1;
+  unsigned ans = top < 0 ? all_and : all_and & ~((2u << top) - 1);
+  for (int b = top; b >= 0; --b) {
     const std::uint16_t t = static_cast<std::uint16_t>(ans | (1u << b));
     std::uint16_t below = 0;  // n <= 65535 values: 16-bit lanes vectorise 8 at a time
     for (int i = 0; i < n; ++i) below += v[i] < t;
@@ -161,27 +163,30 @@ inline unsigned Above16(const std::uint16_t* row, const std::uint16_t* thr) {
 }
 #endif
 
-// True if all 64 pixels from row are <= t: the test for a dark block, against the block's
-// lowest threshold, costs no per-pixel threshold.
-inline bool AllAtMost64(const std::uint8_t* row, std::uint16_t t) {
+// True if all K (a multiple of 16) pixels from row are <= t: the test for dark blocks, against
+// their lowest threshold, costs no per-pixel threshold.
+template <int K>
+inline bool AllAtMost(const std::uint8_t* row, std::uint16_t t) {
 #ifdef __SSE2__
   const __m128i v = _mm_set1_epi8(static_cast<char>(t));
-  const auto excess = [&](int k) { return _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v); };
-  const __m128i any = _mm_or_si128(_mm_or_si128(excess(0), excess(16)), _mm_or_si128(excess(32), excess(48)));
+  __m128i any = _mm_setzero_si128();
+  for (int k = 0; k < K; k += 16)
+    any = _mm_or_si128(any, _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v));
   return _mm_movemask_epi8(_mm_cmpeq_epi8(any, _mm_setzero_si128())) == 0xffff;
 #else
-  return std::all_of(row, row + 64, [t](std::uint8_t p) { return p <= t; });
+  return std::all_of(row, row + K, [t](std::uint8_t p) { return p <= t; });
 #endif
 }
-inline bool AllAtMost64(const std::uint16_t* row, std::uint16_t t) {
+template <int K>
+inline bool AllAtMost(const std::uint16_t* row, std::uint16_t t) {
 #ifdef __SSE2__
   const __m128i v = _mm_set1_epi16(static_cast<short>(t));
   __m128i any = _mm_setzero_si128();
-  for (int k = 0; k < 64; k += 8)
+  for (int k = 0; k < K; k += 8)
     any = _mm_or_si128(any, _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v));
   return _mm_movemask_epi8(_mm_cmpeq_epi16(any, _mm_setzero_si128())) == 0xffff;
 #else
-  return std::all_of(row, row + 64, [t](std::uint16_t p) { return p <= t; });
+  return std::all_of(row, row + K, [t](std::uint16_t p) { return p <= t; });
 #endif
 }
 
@@ -589,7 +594,12 @@ void Detector::Segment(const ImageView<T>& im) {
     const int cur_begin = static_cast<int>(runs_.size());
     int run_x0 = -1;  // start of a run still open at the block's start
     for (int x = 0; x < W; x += 64) {
-      if (run_x0 < 0 && x + 64 <= W && AllAtMost64(row + x, block_min_[x / 64])) continue;
+      if (run_x0 < 0 && x + 128 <= W &&
+          AllAtMost<128>(row + x, std::min(block_min_[x / 64], block_min_[x / 64 + 1]))) {
+        x += 64;  // two dark blocks in one test
+        continue;
+      }
+      if (run_x0 < 0 && x + 64 <= W && AllAtMost<64>(row + x, block_min_[x / 64])) continue;
       block_thresholds(x / 64);
       std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
       if (run_x0 < 0 && m == 0) continue;
