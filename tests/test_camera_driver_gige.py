@@ -37,7 +37,7 @@ def _interfaces_up() -> list[str]:
 
 
 pytestmark = pytest.mark.skipif(
-    os.environ.get("PHOTOPOSE_ISOLATED") != "1" or _interfaces_up() != ["lo"],
+    os.environ.get("PHOTOPOSE_ISOLATED") != "1" or set(_interfaces_up()) != {"lo"},
     reason="GigE Vision tests run only in tools/isolated, where only loopback is up",
 )
 

@@ -8,6 +8,7 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include <atomic>
 #include <chrono>
 #include <cstring>
 #include <stdexcept>
@@ -26,8 +27,9 @@ std::string FixedString(const uint8_t* p, size_t n) {
 }
 
 uint16_t NextRequestId() {
-  static uint16_t id = 0x5000;
-  return ++id == 0 ? ++id : id;  // 0 is not a valid request id
+  static std::atomic<uint16_t> id{0x5000};  // cameras may be probed from several threads
+  uint16_t next = ++id;
+  return next == 0 ? ++id : next;  // 0 is not a valid request id
 }
 
 int InterfaceIndex(const std::string& local_address) {
