@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -27,7 +28,8 @@ POSE = np.array([1000.0, -250.0, 400.0, 179.0, 1.5, -90.0])
 async def serve(body, measurer=None, regmap=RegisterMap(10, 200, "CDAB")):
     """Runs the daemon in server mode (any free port) and a polling mock PLC against it."""
     link = ServedRegisters("127.0.0.1", 0, regmap.command_base, regmap.result_base)
-    d = Daemon(Settings(regmap, poll_s=0.005, reconnect_max_s=0.2), link, fakes.FakeSource([fakes.blank()]), measurer or FakeMeasurer())
+    d = Daemon(Settings(regmap, poll_s=0.005, reconnect_max_s=0.2), link, fakes.FakeSource([fakes.blank()]), measurer or FakeMeasurer(),
+               status_addr=("127.0.0.1", 0))
     stop = asyncio.Event()
     task = asyncio.create_task(d.run(stop))
     plc = None
@@ -57,6 +59,10 @@ def test_server_mode_handshake(arun):
             assert a.result.points == 40
         await asyncio.sleep(0.3)  # the id stays answered: nothing more comes
         assert d.snapshot()["plc_clients"] == 1
+        proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "photopose", "status", "--url", f"http://127.0.0.1:{d.status_port}",
+                                                    stdout=asyncio.subprocess.PIPE)
+        out, _ = await proc.communicate()
+        assert proc.returncode == 0 and b"PLC server listening with 1 PLC connection(s)" in out, out
 
     d, plc = arun(serve(body))
     report = plc.report()

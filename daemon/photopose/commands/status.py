@@ -36,9 +36,13 @@ def run(args) -> int:
         raise InputError(url, f"no photopose daemon answers: {getattr(e, 'reason', e)}") from None
     last = snap.get("last") or {}
     lat = snap.get("latency_ms", {})
+    if snap.get("plc_clients") is None:
+        plc = f"PLC link {'up' if snap['plc_connected'] else 'DOWN'}"
+    else:  # server mode: the PLC connects to the daemon
+        plc = f"PLC server {'listening' if snap['plc_connected'] else 'NOT listening'} with {snap['plc_clients']} PLC connection(s)"
     lines = [f"photopose daemon at {url}: {', '.join(snap['status']) or 'not ready'} (status 0x{snap['status_bits']:02x}), "
              f"error {snap['error']} {snap['error_name']}",
-             f"  mode {snap['mode']}, PLC link {'up' if snap['plc_connected'] else 'DOWN'}, camera {'ok' if snap['camera_ok'] else 'FAULT'}, "
+             f"  mode {snap['mode']}, {plc}, camera {'ok' if snap['camera_ok'] else 'FAULT'}, "
              f"acknowledged id {snap['ack_id']}, uptime {snap['uptime_s']:.0f} s",
              f"  answers {snap['counters']}",
              "  latency " + (", ".join(f"{k} {v:.1f} ms" for k, v in lat.items() if k != "n") + f" over {lat.get('n', 0)}" if lat.get("n") else "—")]
