@@ -44,6 +44,13 @@ pytestmark = pytest.mark.skipif(
 ADDRESS = "127.0.0.1"
 
 
+def aravis(**settings):
+    """An aravis source with a link probe patient enough for a loaded CI machine (the fake
+    camera runs niced beside compilers): a 0.3 s probe was seen unanswered there. Tests of
+    the loss detection give their own."""
+    return open_source("aravis", **{"link_timeout_s": 1.0, **settings})
+
+
 @pytest.fixture
 def served(tmp_path):
     """Three distinct 8-bit frames written as PNG, and the arrays."""
@@ -63,7 +70,7 @@ def which(image, images) -> int:
 
 def test_software_trigger_delivers_the_exact_pixels_in_order(served):
     paths, images = served
-    with MockGigECamera(paths), open_source("aravis", address=ADDRESS) as src:
+    with MockGigECamera(paths), aravis(address=ADDRESS) as src:
         frames = [src.grab(2.0) for _ in range(7)]
         stats = src.stats()
         info = src.info()
@@ -83,7 +90,7 @@ def test_the_5mp_sample_frames_arrive_exactly(samples):
 
     paths = [samples / "sample0.png", samples / "sample1.png"]
     images = [read_image(p) for p in paths]
-    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, packet_size=8000) as src:
+    with MockGigECamera(paths), aravis(address=ADDRESS, packet_size=8000) as src:
         frames = [src.grab(3.0) for _ in range(4)]
         assert all(f.ok for f in frames)
         assert sorted(which(f.image, images) for f in frames) == [0, 0, 1, 1]
@@ -92,7 +99,7 @@ def test_the_5mp_sample_frames_arrive_exactly(samples):
 def test_settings_are_applied_and_read_back(served):
     paths, images = served
     with MockGigECamera(paths, serial="CELL7"):
-        with open_source("aravis", address=ADDRESS, serial="CELL7", exposure_us=2500.0, gain=3.0, packet_size=1500,
+        with aravis(address=ADDRESS, serial="CELL7", exposure_us=2500.0, gain=3.0, packet_size=1500,
                          roi=[16, 8, 64, 32], pixel_format="Mono16") as src:
             info = src.info()
             frames = [src.grab(2.0) for _ in range(3)]
@@ -109,14 +116,14 @@ def test_wrong_serial_and_refused_settings_are_errors(served):
     paths, _ = served
     with MockGigECamera(paths):
         with pytest.raises(ValueError, match="serial number 'PP0001', not 'XYZ'"):
-            open_source("aravis", address=ADDRESS, serial="XYZ").open()
+            aravis(address=ADDRESS, serial="XYZ").open()
         with pytest.raises(ValueError, match="roi"):
-            open_source("aravis", address=ADDRESS, roi=[0, 0, 4000, 100]).open()
+            aravis(address=ADDRESS, roi=[0, 0, 4000, 100]).open()
 
 
 def test_free_run_streams_frames(served):
     paths, images = served
-    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="free_run", frame_rate_hz=50.0) as src:
+    with MockGigECamera(paths), aravis(address=ADDRESS, trigger="free_run", frame_rate_hz=50.0) as src:
         frames = [src.grab(2.0) for _ in range(5)]
     assert all(f.ok and which(f.image, images) >= 0 for f in frames)
     ids = [f.frame_id for f in frames]
@@ -126,13 +133,13 @@ def test_free_run_streams_frames(served):
 def test_no_camera_at_the_address_is_a_camera_error():
     t = time.monotonic()
     with pytest.raises(CameraError, match="127.0.0.1"):
-        open_source("aravis", address=ADDRESS).open()
+        aravis(address=ADDRESS).open()
     assert time.monotonic() - t < 15
 
 
 def test_images_view_pool_buffers_which_return_when_released(served):
     paths, images = served
-    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, n_buffers=2) as src:
+    with MockGigECamera(paths), aravis(address=ADDRESS, n_buffers=2) as src:
         a = src.grab(2.0)
         b = src.grab(2.0)
         assert a.image.base is not None and not a.image.flags.owndata  # a view, not a copy
@@ -149,7 +156,7 @@ def test_images_view_pool_buffers_which_return_when_released(served):
 
 def test_lost_packets_never_give_a_good_frame_with_wrong_pixels(served):
     paths, images = served
-    with MockGigECamera(paths, lost_ratio=0.02), open_source("aravis", address=ADDRESS, packet_size=600) as src:
+    with MockGigECamera(paths, lost_ratio=0.02), aravis(address=ADDRESS, packet_size=600) as src:
         frames = [src.grab(0.5) for _ in range(25)]
         stats = src.stats()
     statuses = Counter(f.status for f in frames)
@@ -166,7 +173,7 @@ def test_camera_killed_mid_stream_is_reported_and_recovered(served):
     paths, images = served
     camera = MockGigECamera(paths).start()
     try:
-        with open_source("aravis", address=ADDRESS, reconnect_min_s=0.1, reconnect_max_s=0.5) as src:
+        with aravis(address=ADDRESS, reconnect_min_s=0.1, reconnect_max_s=0.5) as src:
             assert all(src.grab(2.0).ok for _ in range(3))
             camera.kill()
             with pytest.raises(CameraError, match="lost"):
@@ -226,7 +233,7 @@ def second_loopback_address():
 def test_two_cameras_each_opened_by_its_address(served, second_loopback_address):
     paths, images = served
     with MockGigECamera(paths[:1], serial="LEFT"), MockGigECamera(paths[1:2], address=second_loopback_address, serial="RIGHT"):
-        with open_source("aravis", address=ADDRESS) as left, open_source("aravis", address=second_loopback_address, serial="RIGHT") as right:
+        with aravis(address=ADDRESS) as left, aravis(address=second_loopback_address, serial="RIGHT") as right:
             assert left.info()["serial"] == "LEFT" and right.info()["serial"] == "RIGHT"
             for _ in range(2):
                 assert which(left.grab(2.0).image, images) == 0
@@ -237,10 +244,10 @@ def test_hardware_line_trigger_waits_without_losing_the_link(served):
     paths, _ = served
     with MockGigECamera(paths):
         with pytest.raises(ValueError, match="trigger_edge falling"):  # the mock's line has rising edges only
-            open_source("aravis", address=ADDRESS, trigger="line", trigger_edge="falling").open()
+            aravis(address=ADDRESS, trigger="line", trigger_edge="falling").open()
         with pytest.raises(ValueError, match="trigger_line Line7"):
-            open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line7").open()
-    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
+            aravis(address=ADDRESS, trigger="line", trigger_line="Line7").open()
+    with MockGigECamera(paths), aravis(address=ADDRESS, trigger="line", trigger_line="Line0", trigger_edge="rising") as src:
         info = src.info()  # read back from the camera's registers over GVCP
         assert (info["trigger"], info["trigger_selector"], info["trigger_edge"]) == ("Line0", "FrameStart", "RisingEdge")
         import threading
@@ -268,31 +275,31 @@ def test_open_by_serial_with_unicast_discovery(served, second_loopback_address):
     paths, images = served
     with MockGigECamera(paths[:1], serial="LEFT"), MockGigECamera(paths[1:2], address=second_loopback_address, serial="RIGHT"):
         scope = {"discovery_addresses": [ADDRESS, second_loopback_address]}
-        with open_source("aravis", serial="RIGHT", **scope) as right, open_source("aravis", serial="LEFT", **scope) as left:
+        with aravis(serial="RIGHT", **scope) as right, aravis(serial="LEFT", **scope) as left:
             assert right.info()["address"] == second_loopback_address and right.info()["serial"] == "RIGHT"
             assert left.info()["address"] == ADDRESS
             assert which(right.grab(2.0).image, images) == 1 and which(left.grab(2.0).image, images) == 0
         with pytest.raises(CameraError, match=r"no camera with serial NOPE .*found: .*RIGHT at 127.0.0.2"):
-            open_source("aravis", serial="NOPE", discovery_timeout_s=0.3, **scope).open()
+            aravis(serial="NOPE", discovery_timeout_s=0.3, **scope).open()
 
 
 def test_open_by_serial_with_a_broadcast_on_one_interface(served, second_loopback_address):
     paths, images = served
     with MockGigECamera(paths[:1], serial="LEFT"), MockGigECamera(paths[1:2], address=second_loopback_address, serial="RIGHT"):
-        with open_source("aravis", serial="RIGHT", discovery_interface=ADDRESS) as src:
+        with aravis(serial="RIGHT", discovery_interface=ADDRESS) as src:
             assert src.info()["address"] == second_loopback_address
             assert which(src.grab(2.0).image, images) == 1
     with pytest.raises(ValueError, match="discovery_interface 10.254.0.1: no local interface"):
-        open_source("aravis", serial="RIGHT", discovery_interface="10.254.0.1").open()
+        aravis(serial="RIGHT", discovery_interface="10.254.0.1").open()
     with pytest.raises(ValueError, match="never broadcasts on every interface"):
-        open_source("aravis", serial="RIGHT")
+        aravis(serial="RIGHT")
 
 
 def test_camera_opened_by_serial_recovers_after_a_restart(served):
     paths, images = served
     camera = MockGigECamera(paths, serial="CELL7").start()
     try:
-        with open_source("aravis", serial="CELL7", discovery_addresses=[ADDRESS], discovery_timeout_s=0.3,
+        with aravis(serial="CELL7", discovery_addresses=[ADDRESS], discovery_timeout_s=0.3,
                          reconnect_min_s=0.1, reconnect_max_s=0.3) as src:
             assert src.grab(2.0).ok
             camera.kill()
@@ -322,10 +329,10 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
     paths, images = served
     camera = MockGigECamera(paths).start()
     try:
-        with open_source("aravis", address=ADDRESS):  # GLib's first use starts a thread for good
+        with aravis(address=ADDRESS):  # GLib's first use starts a thread for good
             pass
         native_threads = len(os.listdir("/proc/self/task"))  # a closed live camera leaves none
-        with open_source("aravis", address=ADDRESS, trigger=trigger, link_timeout_s=0.2, reconnect_min_s=0.1) as src:
+        with aravis(address=ADDRESS, trigger=trigger, link_timeout_s=0.5, reconnect_min_s=0.1) as src:
             assert all(src.grab(2.0).ok for _ in range(2))
             camera.kill()
             t = time.monotonic()
@@ -333,8 +340,8 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
                 for _ in range(10):
                     src.grab(1.0)  # a frame still in flight may arrive first
             elapsed = time.monotonic() - t
-            # software: trigger unacknowledged for 0.2 s, then the probe; free run: the 1 s grab
-            # timeout, then the probe (answered at once by ICMP on loopback, else 0.2 s).
+            # software: trigger unacknowledged for 0.5 s, then the probe; free run: the 1 s grab
+            # timeout, then the probe (answered at once by ICMP on loopback, else 0.5 s).
             assert elapsed < (1.5 if trigger == "software" else 2.5), elapsed
             assert src.stats()["lost"] == 1
     finally:
@@ -361,7 +368,7 @@ def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_pa
     rng = np.random.default_rng(12)
     image12 = (image8.astype(np.uint16) << 4) | rng.integers(0, 16, image8.shape, dtype=np.uint16)
     write_image(tmp_path / "frame12.png", image12)
-    with MockGigECamera([tmp_path / "frame12.png"]), open_source("aravis", address=ADDRESS, pixel_format="Mono16", packet_size=8000) as src:
+    with MockGigECamera([tmp_path / "frame12.png"]), aravis(address=ADDRESS, pixel_format="Mono16", packet_size=8000) as src:
         assert src.info()["pixel_format"] == "Mono16"
         frame = src.grab(3.0)
         assert frame.ok and frame.image.dtype == np.uint16 and frame.image.shape == image8.shape
@@ -378,12 +385,12 @@ def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_pa
 def test_mono12_is_refused_by_a_camera_without_it(served):
     paths, _ = served
     with MockGigECamera(paths), pytest.raises(ValueError, match="pixel_format Mono12"):
-        open_source("aravis", address=ADDRESS, pixel_format="Mono12").open()
+        aravis(address=ADDRESS, pixel_format="Mono12").open()
 
 
 def test_heartbeat_timeout_is_written_and_aravis_heartbeat_keeps_control(served):
     paths, images = served
-    with MockGigECamera(paths), open_source("aravis", address=ADDRESS, heartbeat_timeout_ms=1500) as src:
+    with MockGigECamera(paths), aravis(address=ADDRESS, heartbeat_timeout_ms=1500) as src:
         assert src.info()["heartbeat_timeout_ms"] == 1500  # read back over GVCP
         assert src.info()["has_control"]
         # Longer than the camera's timeout: only Aravis's heartbeat keeps control (the fake
@@ -445,7 +452,7 @@ def test_discovery_ignores_malformed_answers(tmp_path):
     thread.start()
     try:
         with pytest.raises(CameraError, match=r"no camera with serial OTHER answers GVCP discovery \(found: PYFAKE at 127\.0\.0\.3\)$"):
-            open_source("aravis", serial="OTHER", discovery_addresses=[address], discovery_timeout_s=0.3).open()
+            aravis(serial="OTHER", discovery_addresses=[address], discovery_timeout_s=0.3).open()
     finally:
         stop.set()
         thread.join()
@@ -457,7 +464,8 @@ _SILENT_CONTROLLER = """
 import os, signal, subprocess, sys, time
 from photopose.drivers.camera import CameraError, open_source
 from photopose_mocks.gige_camera import MockGigECamera
-with MockGigECamera(sys.argv[1:]), open_source("aravis", address="127.0.0.1", heartbeat_timeout_ms=1500, reconnect_min_s=0.1) as src:
+with MockGigECamera(sys.argv[1:]), open_source("aravis", address="127.0.0.1", heartbeat_timeout_ms=1500, link_timeout_s=1.0,
+                                               reconnect_min_s=0.1) as src:
     assert src.grab(2.0).ok
     waker = subprocess.Popen(["sh", "-c", f"sleep 2.5; kill -CONT {os.getpid()}"])
     os.kill(os.getpid(), signal.SIGSTOP)  # all of this process, Aravis's heartbeat too, falls silent

@@ -307,7 +307,8 @@ std::string Camera::Name() const {
 Camera::~Camera() { Disconnect(); }
 
 void Camera::Open() {
-  if (!connected()) Connect(options_.address.empty() ? options_.discovery_timeout_s : options_.link_timeout_s);
+  // Opening is not bounded by a grab's timeout: a slow first answer must not fail it.
+  if (!connected()) Connect(std::max(options_.discovery_timeout_s, options_.link_timeout_s));
 }
 
 void Camera::Close() {

@@ -29,7 +29,9 @@ struct Options {
   std::string serial;
   std::vector<std::string> discovery_addresses;
   std::string discovery_interface;
-  double discovery_timeout_s = 1.0;  // wait for discovery answers (stops once the serial answered)
+  // Wait for discovery answers, by serial (stops once the serial answered); also the wait for
+  // the camera's answer at open by address.
+  double discovery_timeout_s = 1.0;
   std::string interface_address;  // local IPv4 address facing the camera; "" = the routed one
   std::string pixel_format = "Mono8";  // Mono8, Mono12 or Mono16 (12 bits come in 16-bit words)
   double exposure_us = std::numeric_limits<double>::quiet_NaN();  // NaN keeps the camera's value
