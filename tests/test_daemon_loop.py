@@ -356,3 +356,18 @@ def test_stop_is_never_lost_in_continuous_mode(arun):
             assert done, f"stop {attempt} lost: the daemon still runs"
 
     arun(main(), timeout=50)
+
+
+def test_simulated_camera_refuses_without_a_commanded_pose():
+    import photopose
+    from photopose.daemon.config import Calibration
+    from photopose.daemon.simcamera import SimulatedCamera
+    from photopose_mocks.scenes import sample_camera, sample_like_field
+
+    scene = sample_like_field(1)
+    cal = Calibration(photopose.Camera.from_dict(sample_camera()), scene.field(), Pose(), 14)
+    with SimulatedCamera(cal) as cam:
+        frame = cam.grab()
+        assert frame.status == "aborted" and frame.image is None and "no commanded pose" in frame.info["reason"]
+        cam.set_commanded(np.full(6, np.nan))  # the PLC sent none: still nothing to render from
+        assert cam.grab().status == "aborted"
