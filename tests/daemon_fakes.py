@@ -11,6 +11,12 @@ from photopose.drivers.camera import CameraError
 from photopose.drivers.modbus import ModbusError
 
 
+# The heartbeat's 200 ms goal is measured by bench/bench_daemon_heartbeat.py under load; a
+# test only checks that it never stalls, since a shared CI machine can hold a thread for
+# hundreds of milliseconds (0.56 s was seen while compilers ran on both cores).
+HEARTBEAT_STALL_S = 1.0
+
+
 class FakePlc:
     """A PLC's holding registers in process, with the client interface of ModbusClient.
     `down` makes every call fail as a lost link would; `writes` records (addr, values)."""

@@ -16,6 +16,7 @@ import urllib.request
 import numpy as np
 import pytest
 
+import daemon_fakes as fakes
 from photopose import Pose
 from photopose.daemon import app, config
 from photopose.daemon.registers import ErrorCode, Status
@@ -155,7 +156,7 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
     report = arun(main(), timeout=300)
     assert report["missed"] == report["duplicated"] == report["unexpected"] == []
     assert report["non_atomic"] == [] and report["stale"] == []
-    assert report["heartbeat_max_gap_s"] < 0.2
+    assert report["heartbeat_max_gap_s"] < fakes.HEARTBEAT_STALL_S
 
 
 def test_run_command_sigterm_and_bad_config(cell, tmp_path, arun):
@@ -277,4 +278,4 @@ def test_cell_from_the_config_alone_in_server_mode(cell, tmp_path, arun):
     report = arun(main(), timeout=300)
     assert report["answered"] == 5 and report["missed"] == report["duplicated"] == report["unexpected"] == [], report
     assert report["non_atomic"] == [] and report["stale"] == [], report
-    assert report["heartbeat_max_gap_s"] < 0.2, report
+    assert report["heartbeat_max_gap_s"] < fakes.HEARTBEAT_STALL_S, report

@@ -69,7 +69,7 @@ def test_server_mode_handshake(arun):
     assert report["requested"] == report["answered"] == 20, report
     assert report["missed"] == report["duplicated"] == report["unexpected"] == [], report
     assert report["non_atomic"] == [] and report["stale"] == [], report
-    assert report["heartbeat_max_gap_s"] < 0.2, report
+    assert report["heartbeat_max_gap_s"] < fakes.HEARTBEAT_STALL_S, report
     assert d.stats["answered"] == 20
 
 

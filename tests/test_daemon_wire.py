@@ -57,7 +57,7 @@ def test_handshake_judged_by_the_mock_plc(arun):
     assert report["requested"] == report["answered"] == 20, report
     assert report["missed"] == report["duplicated"] == report["unexpected"] == [], report
     assert report["non_atomic"] == [] and report["stale"] == [], report
-    assert report["heartbeat_max_gap_s"] < 0.2, report
+    assert report["heartbeat_max_gap_s"] < fakes.HEARTBEAT_STALL_S, report
 
 
 def test_plc_gone_and_back(arun):

@@ -13,6 +13,9 @@ events), count malformed input and lost lines, and never hand on a point they co
 decode whole. Coordinates are mm in the tracker's frame W; timestamps are the host's
 `time.monotonic_ns()` when the point's last byte arrived.
 
+Timeouts use `asyncio.timeout()`, never `asyncio.wait_for`: on Python 3.11 wait_for drops a
+cancellation that arrives as its awaitable completes, and a cancelled loop then runs on.
+
     async with open_tracker("ascii", host="127.0.0.1", port=7000) as tracker:
         p = await tracker.measure("CP1")
         async with tracker.stream("SMR", rate_hz=20) as points:
@@ -293,8 +296,9 @@ class TcpTransport(Transport):
 
     async def open(self) -> Link:
         try:
-            reader, writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port), self.connect_timeout_s)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(self.connect_timeout_s):
+                reader, writer = await asyncio.open_connection(self.host, self.port)
+        except TimeoutError:
             raise OSError(f"connect to {self.describe()} timed out after {self.connect_timeout_s} s") from None
         return _StreamLink(reader, writer)
 
@@ -438,7 +442,8 @@ class _LinkedSource(TrackerSource):
         return self._connected.is_set()
 
     async def wait_connected(self, timeout_s: float) -> None:
-        await asyncio.wait_for(self._connected.wait(), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            await self._connected.wait()
 
     def stats(self) -> dict:
         return dict(self._stats, connected=self.connected, transport=self.transport.describe())
@@ -453,7 +458,8 @@ class _LinkedSource(TrackerSource):
     async def _stop_stream(self) -> None: ...
 
     async def next_event(self, timeout_s: float | None = None) -> TrackerEvent:
-        return await asyncio.wait_for(self._events.get(), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            return await self._events.get()
 
     # subclasses
     @abc.abstractmethod
@@ -583,8 +589,9 @@ class _LinkedSource(TrackerSource):
 
     async def _reply(self, replies: asyncio.Queue, deadline: float, what: str):
         try:
-            msg = await asyncio.wait_for(replies.get(), max(0.0, deadline - time.monotonic()))
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(max(0.0, deadline - time.monotonic())):
+                msg = await replies.get()
+        except TimeoutError:
             await self._on_timeout()
             raise TrackerError(f"tracker at {self.transport.describe()}: no reply to {what}", reason="timeout") from None
         if isinstance(msg, TrackerError):
@@ -733,7 +740,8 @@ class PointStream:
 
     async def next(self, timeout_s: float | None = None) -> TrackerPoint:
         """The next point; TimeoutError after timeout_s, TrackerError if the source closed."""
-        item = await asyncio.wait_for(self._queue.get(), timeout_s)
+        async with asyncio.timeout(timeout_s):
+            item = await self._queue.get()
         if item is None:
             raise TrackerError("tracker stream ended (source closed or link lost for good)", reason="link")
         return item
