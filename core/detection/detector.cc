@@ -218,6 +218,10 @@ void Ramp(T* out, int xa, int xb, RampPiece q, float top) {
   for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(static_cast<int>(std::min(top, q.v0 + q.slope * (x - q.x0))));
 }
 
+// j mod n for 0 <= j < 2n (ring indices run less than one turn past the end), without the
+// integer division of j % n, which the phase search does 448 times per ring.
+inline int Wrap(int j, int n) { return j < n ? j : j - n; }
+
 // Rank of the median as Percentile(·, 0.5) takes it.
 inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
 
@@ -394,7 +398,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     for (int k = 0; k < N && !doubtful; ++k) {
       if (!((c.word >> k) & 1)) continue;
       for (int i = 2; i < NS - 2 && !doubtful; ++i) {
-        const int j = (c.phase + NS * k + i) % NA;
+        const int j = Wrap(c.phase + NS * k + i, NA);
         double x, y;
         aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
         if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1 || Sample(im, x, y) <= c.ring_mid) continue;
@@ -913,7 +917,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     double score = 0;
     for (int k = 0; k < N; ++k) {
       double sum = 0;
-      for (int i = 2; i < NS - 2; ++i) sum += prof[(o + NS * k + i) % NA];
+      for (int i = 2; i < NS - 2; ++i) sum += prof[Wrap(o + NS * k + i, NA)];
       score += std::abs(sum / (NS - 4) - mid);
     }
     if (score > best_score) best_score = score, best_o = o;
@@ -922,11 +926,11 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   std::uint32_t word = 0;
   for (int k = 0; k < N; ++k) {
     double sum = 0;
-    for (int i = 2; i < NS - 2; ++i) sum += prof[(best_o + NS * k + i) % NA];
+    for (int i = 2; i < NS - 2; ++i) sum += prof[Wrap(best_o + NS * k + i, NA)];
     const bool bit = sum / (NS - 4) > mid;
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
-        const double v = ring_[p * NA + (best_o + NS * k + i) % NA];
+        const double v = ring_[p * NA + Wrap(best_o + NS * k + i, NA)];
         const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
         if ((bit ? v < mid + m : v > mid - m) || v < hidden) {
           ++s.rings_unread;
@@ -964,12 +968,21 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
     const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
-    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals.
+    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals; the
+    // window's are kept for the weighted sums (RowSpan's sqrt, division and rounding are most
+    // of the time here). An empty window is stored as first > last.
+    window_spans_.resize(2 * std::max(0, y1 - y0 + 1));
+    int* span = window_spans_.data();
     std::int64_t bsum = 0, bn = 0;
     for (int y = y0; y <= y1; ++y) {
       int ob, oe, ib, ie;
-      if (!aff.RowSpan(y, b2, im.width, &ob, &oe)) continue;
-      if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) ib = oe + 1, ie = oe;
+      int* s = span + 2 * (y - y0);
+      s[0] = 1, s[1] = 0;  // empty
+      if (!aff.RowSpan(y, b2, im.width, &ob, &oe)) continue;  // the window, inside, is empty too
+      if (aff.RowSpan(y, w2, im.width, &ib, &ie))
+        s[0] = ib, s[1] = ie;
+      else
+        ib = oe + 1, ie = oe;
       const T* row = im.data + y * im.stride;
       for (int x = ob; x < std::min(ib, oe + 1); ++x) bsum += row[x];
       for (int x = std::max(ob, ie + 1); x <= oe; ++x) bsum += row[x];
@@ -981,8 +994,8 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int floor_bg = static_cast<int>(std::floor(bg));
     double sw = 0, swx = 0, swy = 0;
     for (int y = y0; y <= y1; ++y) {
-      int ib, ie;
-      if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) continue;
+      const int ib = span[2 * (y - y0)], ie = span[2 * (y - y0) + 1];
+      if (ib > ie) continue;
       const T* row = im.data + y * im.stride;
       // 32-bit sums with x from the span's start vectorise; Σ v·dx needs 64 bits for 16-bit pixels.
       using Moment = std::conditional_t<sizeof(T) == 1, std::int32_t, std::int64_t>;
@@ -1041,7 +1054,7 @@ void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
   for (int k = 0; k < N; ++k) {
     if (!((cand->word >> k) & 1)) continue;
     for (int i = 2; i < NS - 2; ++i) {
-      const int j = (cand->phase + NS * k + i) % NA;
+      const int j = Wrap(cand->phase + NS * k + i, NA);
       const double cp = cos_[j], sp = sin_[j];
       double x, y;
       aff.Map(1.5, cp, sp, &x, &y);
