@@ -209,7 +209,9 @@ bool Camera::NormalizedFromPixel(const Eigen::Vector2d& px, Eigen::Vector2d* xn)
   // Newton on D(x) = x_d in normalised distorted coordinates, to |D(x) − x_d| < 1e-14.
   const Eigen::Vector2d xd((px.x() - p_[kCx]) / p_[kFx], (px.y() - p_[kCy]) / p_[kFy]);
   const Eigen::Vector2d f_inv(1 / p_[kFx], 1 / p_[kFy]);
-  Eigen::Vector2d x = xd;
+  // Start from one fixed-point step of the radial part, x = x_d / a(|x_d|²): a step of Newton saved.
+  const double s2 = xd.squaredNorm(), a0 = 1 + s2 * (p_[kK1] + s2 * (p_[kK2] + s2 * p_[kK3]));
+  Eigen::Vector2d x = a0 > 0.1 ? Eigen::Vector2d(xd / a0) : xd;
   for (int it = 0; it < 30; ++it) {
     Eigen::Vector2d p;
     Eigen::Matrix2d d;

@@ -50,74 +50,120 @@ Unprojectable WhyNot(const Camera& camera, const Eigen::Vector3d& X_W, const Eig
   return camera.Project(X, &p) ? Unprojectable::kNone : Unprojectable::kBeyondFold;
 }
 
+// The opencv model's residual and Jacobian (w.r.t. (C, δθ_W)) of a point, written out with
+// scalars for T = double, or for two points at once with T = Eigen::Array2d (SIMD): the same
+// equations as Camera::Project and ProjectWorldPoint, which the tests compare them with.
+struct OpenCvConstants {
+  double fx, fy, cx, cy, k1, k2, k3, p1, p2, fold;
+  double r00, r10, r20, r01, r11, r21, r02, r12, r22;  // R (R_W_from_P) by element
+};
+
+inline bool All(bool b) { return b; }
+inline bool All(const Eigen::Array<bool, 2, 1>& b) { return b.all(); }
+inline double Total(double x) { return x; }
+inline double Total(const Eigen::Array2d& x) { return x.sum(); }
+
+template <typename T>
+bool OpenCvResidual(const OpenCvConstants& k, const T& dx, const T& dy, const T& dz, const T& mu, const T& mv, bool jacobian,
+                    T* e0, T* e1, T J[2][6]) {
+  // X_P = Rᵀ d with d = X_W − C.
+  const T X = k.r00 * dx + k.r10 * dy + k.r20 * dz, Y = k.r01 * dx + k.r11 * dy + k.r21 * dz,
+          Z = k.r02 * dx + k.r12 * dy + k.r22 * dz;
+  if (!All(Z > 0)) return false;
+  const T iz = 1.0 / Z, x = X * iz, y = Y * iz;
+  const T r2 = x * x + y * y;
+  if (!All(r2 < k.fold)) return false;
+  const T a = 1.0 + r2 * (k.k1 + r2 * (k.k2 + r2 * k.k3));
+  const T xy = x * y;
+  *e0 = k.fx * (a * x + 2 * k.p1 * xy + k.p2 * (r2 + 2 * x * x)) + k.cx - mu;
+  *e1 = k.fy * (a * y + k.p1 * (r2 + 2 * y * y) + 2 * k.p2 * xy) + k.cy - mv;
+  if (!jacobian) return true;
+  const T da = k.k1 + r2 * (2 * k.k2 + 3 * k.k3 * r2);  // ∂a/∂r²
+  const T sxy = 2 * xy * da + 2 * k.p1 * x + 2 * k.p2 * y;
+  const T dxx = k.fx * (a + 2 * x * x * da + 2 * k.p1 * y + 6 * k.p2 * x), dxy = k.fx * sxy;
+  const T dyx = k.fy * sxy, dyy = k.fy * (a + 2 * y * y * da + 6 * k.p1 * y + 2 * k.p2 * x);
+  // ∂xn/∂X_W = [Rᵀ row 0 − x·Rᵀ row 2; Rᵀ row 1 − y·Rᵀ row 2] / Z; G = ∂px/∂xn · that.
+  const T a00 = iz * (k.r00 - x * k.r02), a01 = iz * (k.r10 - x * k.r12), a02 = iz * (k.r20 - x * k.r22);
+  const T a10 = iz * (k.r01 - y * k.r02), a11 = iz * (k.r11 - y * k.r12), a12 = iz * (k.r21 - y * k.r22);
+  const T g00 = dxx * a00 + dxy * a10, g01 = dxx * a01 + dxy * a11, g02 = dxx * a02 + dxy * a12;
+  const T g10 = dyx * a00 + dyy * a10, g11 = dyx * a01 + dyy * a11, g12 = dyx * a02 + dyy * a12;
+  // ∂px/∂C = −G; ∂px/∂δθ = G·[d]× = (g × d)ᵀ per row.
+  J[0][0] = -g00, J[0][1] = -g01, J[0][2] = -g02;
+  J[1][0] = -g10, J[1][1] = -g11, J[1][2] = -g12;
+  J[0][3] = g01 * dz - g02 * dy, J[0][4] = g02 * dx - g00 * dz, J[0][5] = g00 * dy - g01 * dx;
+  J[1][3] = g11 * dz - g12 * dy, J[1][4] = g12 * dx - g10 * dz, J[1][5] = g10 * dy - g11 * dx;
+  return true;
+}
+
+// Adds a point's (or two points') terms to the upper triangle of JᵀJ (row-major 6×6) and Jᵀr.
+template <typename T>
+inline void Accumulate(const T J[2][6], const T& e0, const T& e1, T* h, T* g) {
+#pragma GCC unroll 6
+  for (int a = 0; a < 6; ++a) {
+#pragma GCC unroll 6
+    for (int b = a; b < 6; ++b) h[a * 6 + b] += J[0][a] * J[0][b] + J[1][a] * J[1][b];
+    g[a] += J[0][a] * e0 + J[1][a] * e1;
+  }
+}
+
 // Σ|r|² of the collinearity residuals at W_from_P = (R, C), with the normal equations when
 // asked. False if a point does not project (behind the camera, beyond the distortion fold).
-// This loop is most of the resection's time: the opencv model is written out with scalars
-// (the same equations as Camera and ProjectWorldPoint, which the tests compare it with), and
-// only the upper triangle of JᵀJ is accumulated.
+// This loop is most of the resection's time: the opencv model runs two points at a time.
 bool Evaluate(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Eigen::Matrix3d& R,
               const Eigen::Vector3d& C, double* cost, Matrix6d* JtJ, Vector6d* Jtr) {
-  double sum = 0;
-  double h[36] = {}, g[6] = {};
   const Eigen::Index n = world.rows();
-  const bool opencv = camera.model() == CameraModel::kOpenCv;
-  const double fx = camera.param(Camera::kFx), fy = camera.param(Camera::kFy), cx = camera.param(Camera::kCx),
-               cy = camera.param(Camera::kCy), k1 = camera.param(Camera::kK1), k2 = camera.param(Camera::kK2),
-               k3 = camera.param(Camera::kK3), p1 = camera.param(Camera::kP1), p2 = camera.param(Camera::kP2),
-               fold = camera.fold_r2();
-  // Rows of Rᵀ (X_P = Rᵀ d with d = X_W − C).
-  const double r00 = R(0, 0), r10 = R(1, 0), r20 = R(2, 0), r01 = R(0, 1), r11 = R(1, 1), r21 = R(2, 1), r02 = R(0, 2),
-               r12 = R(1, 2), r22 = R(2, 2);
-  for (Eigen::Index i = 0; i < n; ++i) {
-    const double dx = world(i, 0) - C.x(), dy = world(i, 1) - C.y(), dz = world(i, 2) - C.z();
-    double u, v, J[2][6];
-    if (opencv) {
-      const double X = r00 * dx + r10 * dy + r20 * dz, Y = r01 * dx + r11 * dy + r21 * dz, Z = r02 * dx + r12 * dy + r22 * dz;
-      if (!(Z > 0)) return false;
-      const double iz = 1 / Z, x = X * iz, y = Y * iz;
-      const double r2 = x * x + y * y;
-      if (!(r2 < fold)) return false;
-      const double a = 1 + r2 * (k1 + r2 * (k2 + r2 * k3));
-      u = fx * (a * x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)) + cx;
-      v = fy * (a * y + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y) + cy;
-      if (JtJ) {
-        const double da = k1 + r2 * (2 * k2 + 3 * k3 * r2);  // ∂a/∂r²
-        const double dxx = fx * (a + 2 * x * x * da + 2 * p1 * y + 6 * p2 * x);
-        const double dxy = 2 * x * y * da + 2 * p1 * x + 2 * p2 * y;
-        const double dyx = fy * dxy, dyy = fy * (a + 2 * y * y * da + 6 * p1 * y + 2 * p2 * x);
-        const double dxy_x = fx * dxy;
-        // ∂xn/∂X_W = [Rᵀ row 0 − x·Rᵀ row 2; Rᵀ row 1 − y·Rᵀ row 2] / Z; G = ∂px/∂xn · that.
-        const double a00 = iz * (r00 - x * r02), a01 = iz * (r10 - x * r12), a02 = iz * (r20 - x * r22);
-        const double a10 = iz * (r01 - y * r02), a11 = iz * (r11 - y * r12), a12 = iz * (r21 - y * r22);
-        const double g00 = dxx * a00 + dxy_x * a10, g01 = dxx * a01 + dxy_x * a11, g02 = dxx * a02 + dxy_x * a12;
-        const double g10 = dyx * a00 + dyy * a10, g11 = dyx * a01 + dyy * a11, g12 = dyx * a02 + dyy * a12;
-        // ∂px/∂C = −G; ∂px/∂δθ = G·[d]× = (g × d)ᵀ per row.
-        J[0][0] = -g00, J[0][1] = -g01, J[0][2] = -g02;
-        J[1][0] = -g10, J[1][1] = -g11, J[1][2] = -g12;
-        J[0][3] = g01 * dz - g02 * dy, J[0][4] = g02 * dx - g00 * dz, J[0][5] = g00 * dy - g01 * dx;
-        J[1][3] = g11 * dz - g12 * dy, J[1][4] = g12 * dx - g10 * dz, J[1][5] = g10 * dy - g11 * dx;
-      }
-    } else {
+  const bool jacobian = JtJ != nullptr;
+  double sum = 0, h[36] = {}, g[6] = {};
+  if (camera.model() == CameraModel::kOpenCv) {
+    const OpenCvConstants k{camera.param(Camera::kFx), camera.param(Camera::kFy), camera.param(Camera::kCx),
+                            camera.param(Camera::kCy), camera.param(Camera::kK1), camera.param(Camera::kK2),
+                            camera.param(Camera::kK3), camera.param(Camera::kP1), camera.param(Camera::kP2),
+                            camera.fold_r2(),          R(0, 0), R(1, 0), R(2, 0), R(0, 1), R(1, 1), R(2, 1), R(0, 2),
+                            R(1, 2), R(2, 2)};
+    using A2 = Eigen::Array2d;
+    A2 sum2 = A2::Zero(), h2[36], g2[6], J2[2][6];
+    if (jacobian) {
+      for (A2& v : h2) v.setZero();
+      for (A2& v : g2) v.setZero();
+    }
+    Eigen::Index i = 0;
+    for (; i + 1 < n; i += 2) {
+      const A2 dx(world(i, 0) - C.x(), world(i + 1, 0) - C.x()), dy(world(i, 1) - C.y(), world(i + 1, 1) - C.y()),
+          dz(world(i, 2) - C.z(), world(i + 1, 2) - C.z());
+      A2 e0, e1;
+      if (!OpenCvResidual(k, dx, dy, dz, A2(image_px(i, 0), image_px(i + 1, 0)), A2(image_px(i, 1), image_px(i + 1, 1)),
+                          jacobian, &e0, &e1, J2))
+        return false;
+      sum2 += e0 * e0 + e1 * e1;
+      if (jacobian) Accumulate(J2, e0, e1, h2, g2);
+    }
+    sum = Total(sum2);
+    if (jacobian) {
+      for (int m = 0; m < 36; ++m) h[m] = Total(h2[m]);
+      for (int m = 0; m < 6; ++m) g[m] = Total(g2[m]);
+    }
+    if (i < n) {
+      double e0, e1, J[2][6];
+      if (!OpenCvResidual(k, world(i, 0) - C.x(), world(i, 1) - C.y(), world(i, 2) - C.z(), image_px(i, 0), image_px(i, 1),
+                          jacobian, &e0, &e1, J))
+        return false;
+      sum += e0 * e0 + e1 * e1;
+      if (jacobian) Accumulate(J, e0, e1, h, g);
+    }
+  } else {
+    for (Eigen::Index i = 0; i < n; ++i) {
       Eigen::Vector2d p;
       Matrix26 Jp;
-      if (!ProjectWorldPoint(camera, world.row(i).transpose(), R, C, &p, JtJ ? &Jp : nullptr)) return false;
-      u = p.x(), v = p.y();
-      if (JtJ)
-        for (int a = 0; a < 6; ++a) J[0][a] = Jp(0, a), J[1][a] = Jp(1, a);
-    }
-    const double e0 = u - image_px(i, 0), e1 = v - image_px(i, 1);
-    sum += e0 * e0 + e1 * e1;
-    if (JtJ) {
-#pragma GCC unroll 6
-      for (int a = 0; a < 6; ++a) {
-        const double j0 = J[0][a], j1 = J[1][a];
-#pragma GCC unroll 6
-        for (int b = a; b < 6; ++b) h[a * 6 + b] += j0 * J[0][b] + j1 * J[1][b];
-        g[a] += j0 * e0 + j1 * e1;
-      }
+      if (!ProjectWorldPoint(camera, world.row(i).transpose(), R, C, &p, jacobian ? &Jp : nullptr)) return false;
+      const double e0 = p.x() - image_px(i, 0), e1 = p.y() - image_px(i, 1);
+      sum += e0 * e0 + e1 * e1;
+      if (!jacobian) continue;
+      double J[2][6];
+      for (int a = 0; a < 6; ++a) J[0][a] = Jp(0, a), J[1][a] = Jp(1, a);
+      Accumulate(J, e0, e1, h, g);
     }
   }
-  if (JtJ) {
+  if (jacobian) {
     for (int a = 0; a < 6; ++a) {
       (*Jtr)[a] = g[a];
       for (int b = a; b < 6; ++b) (*JtJ)(a, b) = (*JtJ)(b, a) = h[a * 6 + b];
@@ -150,19 +196,33 @@ bool Homography(const Eigen::Matrix<double, Eigen::Dynamic, 2>& p, const Normali
     return T;
   };
   const Eigen::Matrix3d Tp = normalizer(p), Tq = normalizer(q);
-  Eigen::Matrix<double, 8, 8> AtA = Eigen::Matrix<double, 8, 8>::Zero();
-  Eigen::Matrix<double, 8, 1> Atb = Eigen::Matrix<double, 8, 1>::Zero();
+  // u = (h0 a + h1 b + h2) / (h6 a + h7 b + 1), likewise v: linear in h, with rows
+  //   r1 = [a 1, 0 0 0, −u a],  r2 = [0 0 0, a 1, −v a]   (a = (a_x, a_y), q = (u, v)).
+  // So AᵀA has two equal 3×3 blocks Σ [a 1]ᵀ[a 1], the corner Σ |q|² aᵀa, and the
+  // couplings −Σ u [a 1]ᵀa and −Σ v [a 1]ᵀa: sums of a few monomials.
+  double s_xx = 0, s_xy = 0, s_yy = 0, s_x = 0, s_y = 0;      // a_x², a_x a_y, a_y², a_x, a_y
+  double w_xx = 0, w_xy = 0, w_yy = 0;                        // |q|² × the first three
+  double u_xx = 0, u_xy = 0, u_yy = 0, u_x = 0, u_y = 0, u_1 = 0;  // u × a_x², …, u
+  double v_xx = 0, v_xy = 0, v_yy = 0, v_x = 0, v_y = 0, v_1 = 0;
+  double q_x = 0, q_y = 0;                                    // |q|² a_x, |q|² a_y
   for (Eigen::Index i = 0; i < n; ++i) {
-    const Eigen::Vector2d a = (Tp * Eigen::Vector3d(p(i, 0), p(i, 1), 1)).head<2>();
-    const Eigen::Vector2d b = (Tq * Eigen::Vector3d(q(i, 0), q(i, 1), 1)).head<2>();
-    // u = (h0 a + h1 b + h2) / (h6 a + h7 b + 1), likewise v: linear in h.
-    Eigen::Matrix<double, 8, 1> r1, r2;
-    r1 << a.x(), a.y(), 1, 0, 0, 0, -b.x() * a.x(), -b.x() * a.y();
-    r2 << 0, 0, 0, a.x(), a.y(), 1, -b.y() * a.x(), -b.y() * a.y();
-    AtA.selfadjointView<Eigen::Lower>().rankUpdate(r1);
-    AtA.selfadjointView<Eigen::Lower>().rankUpdate(r2);
-    Atb += r1 * b.x() + r2 * b.y();
+    const double ax = Tp(0, 0) * p(i, 0) + Tp(0, 2), ay = Tp(1, 1) * p(i, 1) + Tp(1, 2);
+    const double u = Tq(0, 0) * q(i, 0) + Tq(0, 2), v = Tq(1, 1) * q(i, 1) + Tq(1, 2);
+    const double xx = ax * ax, xy = ax * ay, yy = ay * ay, qq = u * u + v * v;
+    s_xx += xx, s_xy += xy, s_yy += yy, s_x += ax, s_y += ay;
+    w_xx += qq * xx, w_xy += qq * xy, w_yy += qq * yy, q_x += qq * ax, q_y += qq * ay;
+    u_xx += u * xx, u_xy += u * xy, u_yy += u * yy, u_x += u * ax, u_y += u * ay, u_1 += u;
+    v_xx += v * xx, v_xy += v * xy, v_yy += v * yy, v_x += v * ax, v_y += v * ay, v_1 += v;
   }
+  Eigen::Matrix<double, 8, 8> AtA = Eigen::Matrix<double, 8, 8>::Zero();
+  const Eigen::Matrix3d S = (Eigen::Matrix3d() << s_xx, s_xy, s_x, s_xy, s_yy, s_y, s_x, s_y, double(n)).finished();
+  AtA.block<3, 3>(0, 0) = S;
+  AtA.block<3, 3>(3, 3) = S;
+  AtA.block<2, 2>(6, 6) << w_xx, w_xy, w_xy, w_yy;
+  AtA.block<2, 3>(6, 0) << -u_xx, -u_xy, -u_x, -u_xy, -u_yy, -u_y;
+  AtA.block<2, 3>(6, 3) << -v_xx, -v_xy, -v_x, -v_xy, -v_yy, -v_y;
+  Eigen::Matrix<double, 8, 1> Atb;
+  Atb << u_x, u_y, u_1, v_x, v_y, v_1, -q_x, -q_y;
   const Eigen::LDLT<Eigen::Matrix<double, 8, 8>, Eigen::Lower> ldlt(AtA);
   if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().minCoeff() > 1e-12 * ldlt.vectorD().maxCoeff())) return false;
   const Eigen::Matrix<double, 8, 1> h = ldlt.solve(Atb);
@@ -175,17 +235,18 @@ bool Homography(const Eigen::Matrix<double, Eigen::Dynamic, 2>& p, const Normali
 // Translation that best fits normalised observations q of points X_P' = R·X (without t):
 // (X' + t)_{x,y} − q·(X' + t)_z = 0, linear in t.
 Eigen::Vector3d FitTranslation(const Eigen::Matrix3d& R, const Eigen::Matrix<double, Eigen::Dynamic, 3>& X, const Normalized& q) {
-  Eigen::Matrix3d A = Eigen::Matrix3d::Zero();
-  Eigen::Vector3d b = Eigen::Vector3d::Zero();
+  // Normal equations of the rows M = [1 0 −q_x; 0 1 −q_y] with right-hand sides −(x' − q x'_z).
+  double sx = 0, sy = 0, sqq = 0, b0 = 0, b1 = 0, b2 = 0;
   for (Eigen::Index i = 0; i < X.rows(); ++i) {
     const Eigen::Vector3d x = R * X.row(i).transpose();
-    Eigen::Matrix<double, 2, 3> M;
-    M << 1, 0, -q(i, 0), 0, 1, -q(i, 1);
-    const Eigen::Vector2d rhs(-(x.x() - q(i, 0) * x.z()), -(x.y() - q(i, 1) * x.z()));
-    A.noalias() += M.transpose() * M;
-    b.noalias() += M.transpose() * rhs;
+    const double qx = q(i, 0), qy = q(i, 1);
+    const double r0 = q(i, 0) * x.z() - x.x(), r1 = q(i, 1) * x.z() - x.y();
+    sx += qx, sy += qy, sqq += qx * qx + qy * qy;
+    b0 += r0, b1 += r1, b2 -= qx * r0 + qy * r1;
   }
-  return A.ldlt().solve(b);
+  const double n = static_cast<double>(X.rows());
+  const Eigen::Matrix3d A = (Eigen::Matrix3d() << n, 0, -sx, 0, n, -sy, -sx, -sy, sqq).finished();
+  return A.ldlt().solve(Eigen::Vector3d(b0, b1, b2));
 }
 
 // Plane frame of points: origin at the centroid, z along the normal (smallest spread).
@@ -342,7 +403,8 @@ bool Near(const Pose& a, const Pose& b, double tolerance, double scale) {
 // Levenberg–Marquardt from `start` until a (nearly undamped) step is below `tolerance` of the
 // distance and `tolerance` rad, or it comes within `same_tolerance` of a known solution.
 RefineResult Levenberg(const Camera& camera, const FieldPoints& world, const ImagePoints& image_px, const Pose& start,
-                       int max_iterations, double tolerance, const std::vector<RefineResult>* known, double same_tolerance) {
+                       int max_iterations, double tolerance, const std::vector<RefineResult>* known, double same_tolerance,
+                       double lambda = 1e-4) {
   RefineResult out;
   out.world_from_camera = start;
   Eigen::Matrix3d R = start.R;
@@ -357,12 +419,13 @@ RefineResult Levenberg(const Camera& camera, const FieldPoints& world, const Ima
     out.cost = HUGE_VAL;
     return out;
   }
-  double lambda = 1e-4;
   const double scale = std::max(1.0, (world.colwise().mean().transpose() - C).norm());
   while (out.iterations < max_iterations) {
     Matrix6d A = JtJ;
     A.diagonal() += lambda * JtJ.diagonal().cwiseMax(1e-12);
-    const Vector6d step = -A.ldlt().solve(Jtr);
+    // Damped, A is positive definite unless JᵀJ is degenerate: Cholesky, else LDLT.
+    const Eigen::LLT<Matrix6d> llt(A);
+    const Vector6d step = llt.info() == Eigen::Success ? Vector6d(-llt.solve(Jtr)) : Vector6d(-A.ldlt().solve(Jtr));
     if (!step.allFinite()) break;
     // A (nearly undamped) step this small (1e-9: 1 nm at 1 m) is far below any σ: converged
     // here, without spending an evaluation on it.
@@ -425,23 +488,26 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
     FieldPoints w(m, 3);
     ImagePoints p(m, 2);
     for (Eigen::Index k = 0; k < m; ++k) w.row(k) = world.row(k * stride), p.row(k) = image_px.row(k * stride);
-    const RefineResult coarse = Levenberg(camera, w, p, start, opt.max_iterations, kCoarseTolerance, nullptr, 0);
-    if (coarse.in_front && coarse.converged) {
-      from = coarse.world_from_camera, coarse_iterations = coarse.iterations;
-      // The same minimum of the same subset leads to the same solution: no need to go on.
-      const double scale = std::max(1.0, (w.colwise().mean().transpose() - from.t).norm());
-      for (size_t k = 0; opt.known && k < opt.known->size(); ++k) {
-        const RefineResult& q = (*opt.known)[k];
-        if (q.has_coarse && Near(q.coarse_pose, from, 10 * opt.same_tolerance, scale)) {
-          RefineResult r = coarse;
-          r.converged = false, r.same_as = static_cast<int>(k);
-          return r;
-        }
-      }
+    // The same minimum of the same subset leads to the same solution: no need to go on.
+    std::vector<RefineResult> coarse_known;
+    std::vector<int> coarse_index;
+    for (size_t k = 0; opt.known && k < opt.known->size(); ++k) {
+      if (!(*opt.known)[k].has_coarse) continue;
+      coarse_known.emplace_back().world_from_camera = (*opt.known)[k].coarse_pose;
+      coarse_index.push_back(static_cast<int>(k));
     }
+    RefineResult coarse = Levenberg(camera, w, p, start, opt.max_iterations, kCoarseTolerance,
+                                    coarse_known.empty() ? nullptr : &coarse_known, 10 * opt.same_tolerance);
+    if (coarse.same_as >= 0) {
+      coarse.same_as = coarse_index[coarse.same_as];
+      return coarse;
+    }
+    if (coarse.in_front && coarse.converged) from = coarse.world_from_camera, coarse_iterations = coarse.iterations;
   }
-  RefineResult r =
-      Levenberg(camera, world, image_px, from, opt.max_iterations, kFinalTolerance, opt.known, opt.same_tolerance);
+  // From the subset's minimum the remaining step is small and nearly Gauss–Newton: hardly
+  // damped (the damping would slow the weakly determined directions), raised if it fails.
+  RefineResult r = Levenberg(camera, world, image_px, from, opt.max_iterations, kFinalTolerance, opt.known,
+                             opt.same_tolerance, coarse_iterations > 0 ? 1e-8 : 1e-4);
   if (!r.in_front && coarse_iterations > 0) {  // the subset's pose puts other points behind: start over
     r = Levenberg(camera, world, image_px, start, opt.max_iterations, kFinalTolerance, opt.known, opt.same_tolerance);
   } else if (coarse_iterations > 0) {
@@ -460,10 +526,11 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
 
 // ---- initial values ----
 
-std::vector<Pose> PlanarPoses(const FieldPoints& world, const Eigen::Matrix<double, Eigen::Dynamic, 2>& q) {
+namespace {
+
+std::vector<Pose> PlanarPosesIn(const PlaneFrame& plane, const FieldPoints& world, const Normalized& q) {
   std::vector<Pose> poses;
   if (world.rows() < 4) return poses;
-  const PlaneFrame plane = FitPlane(world);
   const Eigen::Matrix<double, Eigen::Dynamic, 3> local =
       (world.rowwise() - plane.origin.transpose()) * plane.axes;  // plane coordinates
   Eigen::Matrix<double, Eigen::Dynamic, 2> xy = local.leftCols<2>();
@@ -489,6 +556,12 @@ std::vector<Pose> PlanarPoses(const FieldPoints& world, const Eigen::Matrix<doub
   return poses;
 }
 
+}  // namespace
+
+std::vector<Pose> PlanarPoses(const FieldPoints& world, const Eigen::Matrix<double, Eigen::Dynamic, 2>& q) {
+  return world.rows() < 4 ? std::vector<Pose>() : PlanarPosesIn(FitPlane(world), world, q);
+}
+
 // ---- the solver ----
 
 namespace {
@@ -507,8 +580,9 @@ struct Solver {
 
   // Undistorts the detections that have none yet (only the initial values need them).
   void Normalize() {
-    for (Eigen::Index k = xn.rows(); k < px.rows(); ++k) {
-      xn.conservativeResize(k + 1, 2);
+    const Eigen::Index done = xn.rows();
+    xn.conservativeResize(px.rows(), 2);
+    for (Eigen::Index k = done; k < px.rows(); ++k) {
       Eigen::Vector2d q;
       if (!camera.NormalizedFromPixel(px.row(k).transpose(), &q)) q.setConstant(NAN);
       xn.row(k) = q.transpose();
@@ -802,7 +876,7 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
     std::vector<std::pair<Pose, const char*>> starts;
     Pose dlt;
     if (!solver.planar_minimal && DltPose(solver.world, xn0, &dlt)) starts.push_back({dlt, "dlt"});
-    for (const Pose& start : PlanarPoses(solver.world, xn0)) starts.push_back({start, "ippe"});
+    for (const Pose& start : PlanarPosesIn(plane, solver.world, xn0)) starts.push_back({start, "ippe"});
     // The start that fits best first; later ones stop when they run into a minimum found.
     std::vector<double> start_cost(starts.size(), HUGE_VAL);
     for (size_t k = 0; k < starts.size(); ++k)
