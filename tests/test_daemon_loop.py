@@ -336,3 +336,38 @@ def test_a_frame_that_fails_to_load_is_answered(arun):
         assert header(plc).status == Status.READY | Status.RESULT_VALID
 
     arun(run_with(plc, source, m, body))
+
+
+def test_stop_is_never_lost_in_continuous_mode(arun):
+    """The stream loop is cancelled while measurements complete back to back: in Python 3.11
+    asyncio.wait_for dropped such a cancellation, and the stop then waited forever (the stall
+    of a whole test run). Every one of many stops must end the daemon at once."""
+
+    async def main():
+        for attempt in range(15):
+            plc, source, m = fakes.FakePlc(), fakes.FakeSource([fakes.blank()]), FakeMeasurer()
+            request(plc, 0, command=0)
+            d = Daemon(Settings(REGMAP, poll_s=0.005, mode="continuous"), plc, source, m)
+            stop = asyncio.Event()
+            task = asyncio.create_task(d.run(stop))
+            await until(lambda: d.stats["ok"] >= 3 + attempt % 4, timeout=10)
+            stop.set()
+            done, _ = await asyncio.wait([task], timeout=10)
+            assert done, f"stop {attempt} lost: the daemon still runs"
+
+    arun(main(), timeout=50)
+
+
+def test_simulated_camera_refuses_without_a_commanded_pose():
+    import photopose
+    from photopose.daemon.config import Calibration
+    from photopose.daemon.simcamera import SimulatedCamera
+    from photopose_mocks.scenes import sample_camera, sample_like_field
+
+    scene = sample_like_field(1)
+    cal = Calibration(photopose.Camera.from_dict(sample_camera()), scene.field(), Pose(), 14)
+    with SimulatedCamera(cal) as cam:
+        frame = cam.grab()
+        assert frame.status == "aborted" and frame.image is None and "no commanded pose" in frame.info["reason"]
+        cam.set_commanded(np.full(6, np.nan))  # the PLC sent none: still nothing to render from
+        assert cam.grab().status == "aborted"

@@ -6,6 +6,11 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <type_traits>
+
+#ifdef __SSE2__
+#include <emmintrin.h>
+#endif
 
 #include "common/check.h"
 #include "common/units.h"
@@ -62,6 +67,16 @@ std::vector<std::uint32_t> ValidCodes(int bits) {
 
 namespace {
 
+// Components whose area is below this fraction of the filled ellipse of their second moments
+// are measured last (Process). Dots at the segmentation threshold measured 0.98..0.99 (samples
+// and rendered frames, radii 2.4..12 px); ring arcs mostly 0.7..0.94.
+constexpr double kMinMomentFill = 0.95;
+
+// Target geometry in units of the dot radius (SPEC.md §3): the code ring ends at 3r; a plain
+// dot's dark ground is taken to reach 2r (as the renderer draws it).
+constexpr double kRingOuter = 3.0;
+constexpr double kPlainGround = 2.0;
+
 // Bilinear interpolation; the caller keeps (x, y) inside [0, w-1] x [0, h-1].
 template <typename T>
 inline float Sample(const ImageView<T>& im, double x, double y) {
@@ -98,13 +113,142 @@ struct Affine {
     return u * u + v * v;
   }
   double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
+  // The pixels [*x0, *x1] of row y with Rho2 <= r2, clipped to 0..width−1; false if none.
+  // Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx.
+  bool RowSpan(int y, double r2, int width, int* x0, int* x1) const {
+    const double dy = y - cy;
+    const double alpha = i00 * i00 + i10 * i10, beta = (i00 * i01 + i10 * i11) * dy;
+    const double gamma = (i01 * i01 + i11 * i11) * dy * dy;
+    const double disc = beta * beta - alpha * (gamma - r2);
+    if (!(disc >= 0)) return false;
+    const double root = std::sqrt(disc);
+    *x0 = std::max(0, static_cast<int>(std::ceil(cx + (-beta - root) / alpha)));
+    *x1 = std::min(width - 1, static_cast<int>(std::floor(cx + (-beta + root) / alpha)));
+    return *x0 <= *x1;
+  }
 };
 
+// The k-th smallest (0-based) of n <= 65535 values, decided bit by bit from the top: the largest t with
+// fewer than k + 1 values below it. Branch-free inner loops; a quickselect on noisy samples
+// mispredicts about every other comparison, which cost most of the background's time.
+inline int SelectKth(const std::uint16_t* v, int n, int k) {
+  unsigned all_or = 0, all_and = 0xffff;
+  for (int i = 0; i < n; ++i) all_or |= v[i], all_and &= v[i];
+  const unsigned differ = all_or ^ all_and;  // above its top bit all values agree
+  const int top = differ ? 31 - __builtin_clz(differ) : -1;
+  unsigned ans = top < 0 ? all_and : all_and & ~((2u << top) - 1);
+  for (int b = top; b >= 0; --b) {
+    const std::uint16_t t = static_cast<std::uint16_t>(ans | (1u << b));
+    std::uint16_t below = 0;  // n <= 65535 values: 16-bit lanes vectorise 8 at a time
+    for (int i = 0; i < n; ++i) below += v[i] < t;
+    if (below <= k) ans = t;
+  }
+  return static_cast<int>(ans);
+}
+
+#ifdef __SSE2__
+// 16 pixels: bit i set where row[i] > thr[i] (saturating difference non-zero).
+inline unsigned Above16(const std::uint8_t* row, const std::uint8_t* thr) {
+  const __m128i d = _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row)),
+                                  _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr)));
+  return ~static_cast<unsigned>(_mm_movemask_epi8(_mm_cmpeq_epi8(d, _mm_setzero_si128()))) & 0xffffu;
+}
+inline unsigned Above16(const std::uint16_t* row, const std::uint16_t* thr) {
+  const auto not_above8 = [&](int k) {
+    const __m128i d = _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)),
+                                     _mm_loadu_si128(reinterpret_cast<const __m128i*>(thr + k)));
+    return _mm_cmpeq_epi16(d, _mm_setzero_si128());
+  };
+  return ~static_cast<unsigned>(_mm_movemask_epi8(_mm_packs_epi16(not_above8(0), not_above8(8)))) & 0xffffu;
+}
+#endif
+
+// True if all K (a multiple of 16) pixels from row are <= t: the test for dark blocks, against
+// their lowest threshold, costs no per-pixel threshold.
+template <int K>
+inline bool AllAtMost(const std::uint8_t* row, std::uint16_t t) {
+#ifdef __SSE2__
+  const __m128i v = _mm_set1_epi8(static_cast<char>(t));
+  __m128i any = _mm_setzero_si128();
+  for (int k = 0; k < K; k += 16)
+    any = _mm_or_si128(any, _mm_subs_epu8(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v));
+  return _mm_movemask_epi8(_mm_cmpeq_epi8(any, _mm_setzero_si128())) == 0xffff;
+#else
+  return std::all_of(row, row + K, [t](std::uint8_t p) { return p <= t; });
+#endif
+}
+template <int K>
+inline bool AllAtMost(const std::uint16_t* row, std::uint16_t t) {
+#ifdef __SSE2__
+  const __m128i v = _mm_set1_epi16(static_cast<short>(t));
+  __m128i any = _mm_setzero_si128();
+  for (int k = 0; k < K; k += 8)
+    any = _mm_or_si128(any, _mm_subs_epu16(_mm_loadu_si128(reinterpret_cast<const __m128i*>(row + k)), v));
+  return _mm_movemask_epi8(_mm_cmpeq_epi16(any, _mm_setzero_si128())) == 0xffff;
+#else
+  return std::all_of(row, row + K, [t](std::uint16_t p) { return p <= t; });
+#endif
+}
+
+// Bit i set where row[i] > thr[i], for i < n <= 64; bits from n on are 0.
+template <typename T>
+inline std::uint64_t AboveMask(const T* row, const T* thr, int n) {
+  int i = 0;
+  std::uint64_t m = 0;
+#ifdef __SSE2__
+  if (n == 64)
+    return Above16(row, thr) | std::uint64_t{Above16(row + 16, thr + 16)} << 16 |
+           std::uint64_t{Above16(row + 32, thr + 32)} << 32 | std::uint64_t{Above16(row + 48, thr + 48)} << 48;
+  for (; i + 16 <= n; i += 16) m |= std::uint64_t{Above16(row + i, thr + i)} << i;
+#endif
+  for (; i < n; ++i) m |= static_cast<std::uint64_t>(row[i] > thr[i]) << i;
+  return m;
+}
+
+using detail::RampPiece;
+
+template <typename T>
+inline int ThresholdAt(const RampPiece& q, int x, float top) {
+  return static_cast<T>(static_cast<int>(std::min(top, q.v0 + q.slope * (x - q.x0))));
+}
+
+// out[x] for x in [xa, xb) of piece q (vectorises: no aliasing state).
+template <typename T>
+void Ramp(T* out, int xa, int xb, RampPiece q, float top) {
+  for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(static_cast<int>(std::min(top, q.v0 + q.slope * (x - q.x0))));
+}
+
+// Rank of the median as Percentile(·, 0.5) takes it.
+inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
+
+// The element of rank round(q·(n − 1)), exactly as nth_element finds it, but decided bit by bit
+// like SelectKth on order-preserving integer keys of the floats (nth_element's mispredictions
+// cost ring reading a third of its time). Overwrites the range with the keys.
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
-  float* nth = begin + static_cast<std::ptrdiff_t>(q * (end - begin - 1) + 0.5);
-  std::nth_element(begin, nth, end);
-  return *nth;
+  const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
+  std::uint32_t* key = reinterpret_cast<std::uint32_t*>(begin);
+  std::uint32_t all_or = 0, all_and = ~0u;
+  for (int i = 0; i < n; ++i) {
+    std::uint32_t b;
+    std::memcpy(&b, begin + i, 4);
+    b = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
+    key[i] = b;
+    all_or |= b, all_and &= b;
+  }
+  const std::uint32_t differ = all_or ^ all_and;  // above its top bit all keys agree
+  const int top = differ ? 31 - __builtin_clz(differ) : -1;
+  std::uint32_t ans = top < 0 ? all_and : top == 31 ? 0 : all_and & ~((2u << top) - 1);
+  for (int b = top; b >= 0; --b) {
+    const std::uint32_t t = ans | (1u << b);
+    int below = 0;
+    for (int i = 0; i < n; ++i) below += key[i] < t;
+    if (below <= k) ans = t;
+  }
+  ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
+  float out;
+  std::memcpy(&out, &ans, 4);
+  return out;
 }
 
 }  // namespace
@@ -166,12 +310,17 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   Background(image);
   Segment(image);
 
-  // Largest first: a dot with a code ring claims the smaller components inside its ring zone
-  // before they are measured, so ring segments cost nothing and are never reported.
+  // Compact components first, then the deferred ones, each largest first: a dot with a code
+  // ring claims the components after it inside its ring zone before they are measured, so ring
+  // segments cost nothing and are never reported. Arcs of a ring can be larger than its dot;
+  // being deferred, they are claimed rather than measured and split in vain.
   DetectionSummary& s = result_.summary;
   comp_order_.resize(comps_.size());
   for (std::size_t i = 0; i < comps_.size(); ++i) comp_order_[i] = static_cast<int>(i);
-  std::sort(comp_order_.begin(), comp_order_.end(), [this](int p, int q) { return comps_[p].area > comps_[q].area; });
+  std::sort(comp_order_.begin(), comp_order_.end(), [this](int p, int q) {
+    const Component &a = comps_[p], &b = comps_[q];
+    return a.deferred != b.deferred ? b.deferred : a.area > b.area;
+  });
   cands_.clear();
   const double r_max = options_.max_radius_px;
   const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
@@ -196,6 +345,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       Split(image, c, i + 1);
     }
   }
+  DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
     Centroid(image, &c);
     if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
@@ -206,6 +356,61 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
             [](const Target& p, const Target& q) { return p.y < q.y || (p.y == q.y && p.x < q.x); });
   s.targets = static_cast<int>(result_.targets.size());
   return result_;
+}
+
+// Two ways for a ring to give a valid, wrong code that no test of its own samples sees (5 of
+// 2000 rendered frames before this test):
+// - A raised target in front hides part of the ring behind its sticker, dark like a 0 sector.
+//   To flip a 1 unseen the sticker (to 3r coded, 2r plain, as rendered) must cover a sector's
+//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. Which of
+//   the two is in front is not known: both lose their IDs. (On the samples neighbours' rings
+//   come closer than 3r without overlapping.)
+// - Something bright across a 0 sector (a cable tie, a glint) makes it a 1. Such things go on
+//   beyond the ring: a 1 sector that is still bright at kBeyondRho, where no other target's
+//   pattern explains it, is not trusted.
+template <typename T>
+void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
+  constexpr int kRim = 32;
+  constexpr double kHiddenRho = 2.4, kBeyondRho = 3.3;
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  for (Candidate& c : cands_) {
+    if (c.t.id < 0) continue;
+    const Affine aff(c.t);
+    const double reach = kBeyondRho * c.t.a;
+    bool doubtful = false;
+    for (const Candidate& o : cands_) {
+      if (&o == &c) continue;
+      const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
+      if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
+      const Affine other(o.t);
+      doubtful = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
+      for (int k = 0; k < kRim && !doubtful; ++k) {
+        double x, y;
+        other.Map(o.t.coded ? kRingOuter : kPlainGround, std::cos(2 * kPi * k / kRim), std::sin(2 * kPi * k / kRim), &x, &y);
+        doubtful = aff.Rho(x, y) < kHiddenRho;
+      }
+      if (doubtful) break;
+    }
+    for (int k = 0; k < N && !doubtful; ++k) {
+      if (!((c.word >> k) & 1)) continue;
+      for (int i = 2; i < NS - 2 && !doubtful; ++i) {
+        const int j = (c.phase + NS * k + i) % NA;
+        double x, y;
+        aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
+        if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1 || Sample(im, x, y) <= c.ring_mid) continue;
+        doubtful = true;
+        for (const Candidate& o : cands_) {
+          if (&o == &c || std::abs(o.t.x - x) > kRingOuter * o.t.a || std::abs(o.t.y - y) > kRingOuter * o.t.a) continue;
+          const double rho = Affine(o.t).Rho(x, y);
+          if (rho < (o.t.coded ? kRingOuter + 0.1 : 1.5)) doubtful = false;  // its ring or its dot
+        }
+      }
+    }
+    if (doubtful) {
+      c.t.id = -1;
+      ++result_.summary.rings_unread;
+    }
+  }
 }
 
 // Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
@@ -246,14 +451,9 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
       const int p = stack_.back();
       stack_.pop_back();
       pixels_.push_back(p);
-      const int px = p % ww, py = p / ww;
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx) {
-          const int qx = px + dx, qy = py + dy;
-          if (qx < 0 || qy < 0 || qx >= ww || qy >= wh) continue;
-          const int q = qy * ww + qx;
-          if (split_mask_[q] == 2) split_mask_[q] = 3, stack_.push_back(q);
-        }
+      // The window has a 1-pixel margin around the component: neighbours are inside it.
+      for (const int q : {p - ww - 1, p - ww, p - ww + 1, p - 1, p + 1, p + ww - 1, p + ww, p + ww + 1})
+        if (split_mask_[q] == 2) split_mask_[q] = 3, stack_.push_back(q);
     }
     if (pixels_.size() < min_area) continue;
     std::sort(pixels_.begin(), pixels_.end());
@@ -286,7 +486,8 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
 // cell), then a 3x3 median over cells so that a cell filled by one large target still gets
-// the background around it. Noise σ: the median over cells of 1.4826·MAD.
+// the background around it. Noise σ: the median over cells of 1.4826·MAD. Samples are
+// integers, so the medians are found bit by bit (SelectKth), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -294,45 +495,48 @@ void Detector::Background(const ImageView<T>& im) {
   grid_w_ = (im.width + cell - 1) / cell;
   grid_h_ = (im.height + cell - 1) / cell;
   grid_bg_.resize(grid_w_ * grid_h_);
-  grid_tmp_.resize(grid_w_ * grid_h_);
+  grid_med_.resize(grid_w_ * grid_h_);
   noise_.resize(grid_w_ * grid_h_);
-  samples_.resize((cell / step + 1) * (cell / step + 1));
+  cell_samples_.resize((cell / step + 1) * (cell / step + 1));
+  std::uint16_t* v = cell_samples_.data();
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
       const int y1 = std::min(im.height, (gy + 1) * cell), x1 = std::min(im.width, (gx + 1) * cell);
       for (int y = gy * cell + step / 2; y < y1; y += step)
-        for (int x = gx * cell + step / 2; x < x1; x += step) samples_[n++] = im(x, y);
-      if (n == 0) samples_[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
-      const float med = Percentile(samples_.data(), samples_.data() + n, 0.5);
-      for (int k = 0; k < n; ++k) samples_[k] = std::abs(samples_[k] - med);
-      grid_tmp_[gy * grid_w_ + gx] = med;
-      noise_[gy * grid_w_ + gx] = 1.4826f * Percentile(samples_.data(), samples_.data() + n, 0.5);
+        for (int x = gx * cell + step / 2; x < x1; x += step) v[n++] = im(x, y);
+      if (n == 0) v[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
+      const int med = SelectKth(v, n, MedianRank(n));
+      for (int k = 0; k < n; ++k) v[k] = static_cast<std::uint16_t>(std::abs(v[k] - med));
+      grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
+      noise_[gy * grid_w_ + gx] = 1.4826f * SelectKth(v, n, MedianRank(n));
     }
   }
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
       for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
-        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) samples_[n++] = grid_tmp_[j * grid_w_ + i];
-      grid_bg_[gy * grid_w_ + gx] = Percentile(samples_.data(), samples_.data() + n, 0.5);
+        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) v[n++] = grid_med_[j * grid_w_ + i];
+      grid_bg_[gy * grid_w_ + gx] = SelectKth(v, n, MedianRank(n));
     }
   }
-  std::copy(grid_bg_.begin(), grid_bg_.end(), grid_tmp_.begin());
-  result_.summary.background_median = Percentile(grid_tmp_.data(), grid_tmp_.data() + grid_tmp_.size(), 0.5);
+  for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
+  const auto mid = grid_med_.begin() + MedianRank(grid_med_.size());
+  std::nth_element(grid_med_.begin(), mid, grid_med_.end());
+  result_.summary.background_median = *mid;
   result_.summary.noise_sigma = std::max(0.5f, Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5));
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold
-// row is re-interpolated every 16 rows (the grid varies over tens of rows); the compare
-// loop has no branch and vectorises, and all-zero blocks of 32 mask bytes are skipped.
+// row is re-interpolated every 16 rows (the grid varies over tens of rows). A block of 64
+// pixels all at most the block's lowest threshold is skipped at once; others are compared
+// into a bit mask (SSE2, baseline on x86-64) and runs read off its bit transitions.
 template <typename T>
 void Detector::Segment(const ImageView<T>& im) {
   const int W = im.width, H = im.height, cell = options_.cell_px;
   const double offset = std::max(options_.threshold_sigma * result_.summary.noise_sigma, options_.min_contrast);
   const double maxval = std::numeric_limits<T>::max();
   thr_row_f_.resize(grid_w_);
-  mask_row_.resize(W + 32);
   runs_.clear();
   parent_.clear();
   int prev_begin = 0, prev_end = 0;
@@ -347,42 +551,76 @@ void Detector::Segment(const ImageView<T>& im) {
       for (int i = 0; i < grid_w_; ++i)
         thr_row_f_[i] = grid_bg_[j * grid_w_ + i] * (1 - fv) + grid_bg_[j1 * grid_w_ + i] * fv + static_cast<float>(offset);
       // Piecewise linear between cell centres x_i = (i + ½)·cell − ½, constant beyond the ends.
-      const float top = static_cast<float>(maxval);
-      T* out = thr_row.data();
-      const auto ramp = [&](int xa, int xb, float v0, float slope, float x0) {
-        for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(std::min(top, v0 + slope * (x - x0)));
-      };
+      // Only the pieces' parameters now; a block's thresholds are computed when a row needs them.
+      ramps_.clear();
       const float half = 0.5f * cell - 0.5f;
-      int x = 0;
       const int first = std::min(W, static_cast<int>(std::ceil(half)));
-      ramp(0, first, thr_row_f_[0], 0, 0);
-      x = first;
+      ramps_.push_back({0, first, thr_row_f_[0], 0, 0});
+      int x = first;
       for (int i = 0; i + 1 < grid_w_ && x < W; ++i) {
         const float xi = i * cell + half;
         const int xe = std::min(W, static_cast<int>(std::ceil(xi + cell)));
-        ramp(x, xe, thr_row_f_[i], (thr_row_f_[i + 1] - thr_row_f_[i]) / cell, xi);
+        ramps_.push_back({x, xe, thr_row_f_[i], (thr_row_f_[i + 1] - thr_row_f_[i]) / cell, xi});
         x = xe;
       }
-      ramp(x, W, thr_row_f_[grid_w_ - 1], 0, 0);
+      ramps_.push_back({x, W, thr_row_f_[grid_w_ - 1], 0, 0});
+      // Each piece is monotonic, so a block's lowest threshold is at the ends of its pieces; one
+      // less, against rounding.
+      block_min_.resize((W + 63) / 64);
+      block_ready_.assign(block_min_.size(), 0);
+      std::size_t r = 0;
+      for (int b = 0; b * 64 < W; ++b) {
+        const int xa = b * 64, xb = std::min(W, xa + 64);
+        while (ramps_[r].xb <= xa) ++r;
+        int lowest = std::numeric_limits<int>::max();
+        for (std::size_t q = r; q < ramps_.size() && ramps_[q].xa < xb; ++q) {
+          if (ramps_[q].xa >= ramps_[q].xb) continue;
+          for (const int e : {std::max(xa, ramps_[q].xa), std::min(xb, ramps_[q].xb) - 1})
+            lowest = std::min(lowest, ThresholdAt<T>(ramps_[q], e, static_cast<float>(maxval)));
+        }
+        block_min_[b] = static_cast<std::uint16_t>(std::max(0, lowest - 1));
+      }
     }
+    // The thresholds of block b, computed once per band.
+    const auto block_thresholds = [&](int b) {
+      if (block_ready_[b]) return;
+      const int xa = b * 64, xb = std::min(W, xa + 64);
+      for (const RampPiece& q : ramps_)
+        if (q.xa < xb && q.xb > xa) Ramp(thr_row.data(), std::max(xa, q.xa), std::min(xb, q.xb), q, static_cast<float>(maxval));
+      block_ready_[b] = 1;
+    };
     const T* row = im.data + y * im.stride;
-    std::uint8_t* mask = mask_row_.data();
     const T* thr = thr_row.data();
-    for (int x = 0; x < W; ++x) mask[x] = row[x] > thr[x];
-    std::fill(mask + W, mask + W + 32, 0);
-
     const int cur_begin = static_cast<int>(runs_.size());
-    for (int x = 0; x < W;) {
-      std::uint64_t word[4];
-      std::memcpy(word, mask + x, 32);
-      if ((word[0] | word[1] | word[2] | word[3]) == 0) {
-        x += 32;
+    int run_x0 = -1;  // start of a run still open at the block's start
+    for (int x = 0; x < W; x += 64) {
+      if (run_x0 < 0 && x + 128 <= W &&
+          AllAtMost<128>(row + x, std::min(block_min_[x / 64], block_min_[x / 64 + 1]))) {
+        x += 64;  // two dark blocks in one test
         continue;
       }
-      while (!mask[x]) ++x;
-      const int x0 = x;
-      while (x < W && mask[x]) ++x;
-      runs_.push_back({y, x0, x - 1});
+      if (run_x0 < 0 && x + 64 <= W && AllAtMost<64>(row + x, block_min_[x / 64])) continue;
+      block_thresholds(x / 64);
+      std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
+      if (run_x0 < 0 && m == 0) continue;
+      // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.
+      for (;;) {
+        if (run_x0 < 0) {
+          if (m == 0) break;
+          const int s = __builtin_ctzll(m);
+          run_x0 = x + s;
+          m |= (std::uint64_t{1} << s) - 1;  // fill below s: the run's end is the first 0 of m
+        }
+        if (m == ~std::uint64_t{0}) break;  // runs on into the next block
+        const int e = __builtin_ctzll(~m);
+        runs_.push_back({y, run_x0, x + e - 1});
+        parent_.push_back(static_cast<int>(parent_.size()));
+        run_x0 = -1;
+        m &= ~std::uint64_t{0} << e;
+      }
+    }
+    if (run_x0 >= 0) {
+      runs_.push_back({y, run_x0, W - 1});
       parent_.push_back(static_cast<int>(parent_.size()));
     }
     const int cur_end = static_cast<int>(runs_.size());
@@ -420,11 +658,22 @@ void Detector::Segment(const ImageView<T>& im) {
     c.area += len;
     c.sum_x += 0.5 * (r.x0 + r.x1) * len;
     c.sum_y += static_cast<double>(r.y) * len;
+    // Σ x² over x0..x1 = S(x1) − S(x0 − 1), S(n) = n(n + 1)(2n + 1)/6.
+    const auto s2 = [](double n) { return n * (n + 1) * (2 * n + 1) / 6; };
+    c.sum_xx += s2(r.x1) - s2(r.x0 - 1);
+    c.sum_xy += static_cast<double>(r.y) * 0.5 * (r.x0 + r.x1) * len;
+    c.sum_yy += static_cast<double>(r.y) * r.y * len;
     ++c.run_count;
     c.edge = c.edge || r.x0 == 0 || r.x1 == W - 1 || r.y == 0 || r.y == H - 1;
   }
   int offset_runs = 0;
   for (Component& c : comps_) {
+    // A filled ellipse has area = 4π·sqrt(det Σ) (Σ its second moments, plus 1/12 for pixels);
+    // ring arcs, a dot merged with its ring or a glint have far less.
+    const double n = static_cast<double>(c.area), mx = c.sum_x / n, my = c.sum_y / n;
+    const double vxx = c.sum_xx / n - mx * mx + 1.0 / 12, vyy = c.sum_yy / n - my * my + 1.0 / 12;
+    const double vxy = c.sum_xy / n - mx * my;
+    c.deferred = n < kMinMomentFill * 4 * kPi * std::sqrt(std::max(0.0, vxx * vyy - vxy * vxy));
     c.run_begin = offset_runs;
     offset_runs += c.run_count;
     c.run_count = 0;
@@ -505,15 +754,24 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
     return false;
   }
   // Conic A x² + B xy + C y² + D x + E y = 1 (least squares; coordinates are O(1)).
-  Eigen::Matrix<double, 5, 5> N = Eigen::Matrix<double, 5, 5>::Zero();
-  Eigen::Matrix<double, 5, 1> rhs = Eigen::Matrix<double, 5, 1>::Zero();
+  // The normal equations of rows (x², xy, y², x, y) hold 14 distinct moments; summed as scalars
+  // (a generic rank update per point cost 10x more).
+  double m40 = 0, m31 = 0, m22 = 0, m13 = 0, m04 = 0, m30 = 0, m21 = 0, m12 = 0, m03 = 0;
+  double m20 = 0, m11 = 0, m02 = 0, m10 = 0, m01 = 0;
   for (int k = 0; k < ne; ++k) {
-    const double x = edge_x_[k], y = edge_y_[k];
-    const Eigen::Matrix<double, 5, 1> row(x * x, x * y, y * y, x, y);
-    N.selfadjointView<Eigen::Lower>().rankUpdate(row);
-    rhs += row;
+    const double x = edge_x_[k], y = edge_y_[k], xx = x * x, xy = x * y, yy = y * y;
+    m40 += xx * xx, m31 += xx * xy, m22 += xx * yy, m13 += xy * yy, m04 += yy * yy;
+    m30 += xx * x, m21 += xx * y, m12 += x * yy, m03 += yy * y;
+    m20 += xx, m11 += xy, m02 += yy, m10 += x, m01 += y;
   }
-  const Eigen::Matrix<double, 5, 1> q = N.selfadjointView<Eigen::Lower>().ldlt().solve(rhs);
+  Eigen::Matrix<double, 5, 5> N;
+  N << m40, m31, m22, m30, m21,
+       m31, m22, m13, m21, m12,
+       m22, m13, m04, m12, m03,
+       m30, m21, m12, m20, m11,
+       m21, m12, m03, m11, m02;
+  const Eigen::Matrix<double, 5, 1> rhs(m20, m11, m02, m10, m01);
+  const Eigen::Matrix<double, 5, 1> q = N.ldlt().solve(rhs);
   const double A = q[0], B = q[1], C = q[2], D = q[3], E = q[4];
   const double disc = 4 * A * C - B * B;
   if (!(disc > 1e-12) || !std::isfinite(disc)) {
@@ -572,6 +830,7 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   out->phase = 0;
   out->word = 0;
   out->ring_contrast = 0;
+  out->ring_mid = 0;
   return true;
 }
 
@@ -685,6 +944,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   cand->phase = best_o;
   cand->word = word;
   cand->ring_contrast = contrast;
+  cand->ring_mid = mid;
 }
 
 // Gray-weighted centroid: weights I − b over the pixels inside 1.5× the half-maximum ellipse
@@ -701,27 +961,41 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
   for (int iter = 0; iter < 2; ++iter) {
     const Affine aff(w);
     const double ext = rho_b * w.a + 1;
-    const int x0 = std::max(0, static_cast<int>(std::floor(w.x - ext)));
-    const int x1 = std::min(im.width - 1, static_cast<int>(std::ceil(w.x + ext)));
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
     const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
-    double bsum = 0, bn = 0;
-    for (int y = y0; y <= y1; ++y)
-      for (int x = x0; x <= x1; ++x) {
-        const double rho2 = aff.Rho2(x, y);
-        if (rho2 > w2 && rho2 <= b2) bsum += im(x, y), bn += 1;
-      }
-    const double bg = bn > 0 ? bsum / bn : t.background;
-    // Negative weights clipped: measured better on the samples than unclipped (0.0118 vs 0.0128 px).
+    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals.
+    std::int64_t bsum = 0, bn = 0;
+    for (int y = y0; y <= y1; ++y) {
+      int ob, oe, ib, ie;
+      if (!aff.RowSpan(y, b2, im.width, &ob, &oe)) continue;
+      if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) ib = oe + 1, ie = oe;
+      const T* row = im.data + y * im.stride;
+      for (int x = ob; x < std::min(ib, oe + 1); ++x) bsum += row[x];
+      for (int x = std::max(ob, ie + 1); x <= oe; ++x) bsum += row[x];
+      bn += (oe - ob + 1) - (std::min(ie, oe) - std::max(ib, ob) + 1);
+    }
+    const double bg = bn > 0 ? static_cast<double>(bsum) / bn : t.background;
+    // Weights I − bg, the negative ones clipped (measured better on the samples than unclipped:
+    // 0.0118 vs 0.0128 px); pixels are integers, so I > bg is I > floor(bg) and the sums are exact.
+    const int floor_bg = static_cast<int>(std::floor(bg));
     double sw = 0, swx = 0, swy = 0;
-    for (int y = y0; y <= y1; ++y)
-      for (int x = x0; x <= x1; ++x) {
-        if (aff.Rho2(x, y) > w2) continue;
-        const double v = im(x, y) - bg;
-        if (v <= 0) continue;
-        sw += v, swx += v * x, swy += v * y;
+    for (int y = y0; y <= y1; ++y) {
+      int ib, ie;
+      if (!aff.RowSpan(y, w2, im.width, &ib, &ie)) continue;
+      const T* row = im.data + y * im.stride;
+      // 32-bit sums with x from the span's start vectorise; Σ v·dx needs 64 bits for 16-bit pixels.
+      using Moment = std::conditional_t<sizeof(T) == 1, std::int32_t, std::int64_t>;
+      std::int32_t n = 0, si = 0, sdx = 0;
+      Moment sdxi = 0;
+      for (int dx = 0; dx <= ie - ib; ++dx) {
+        const std::int32_t v = row[ib + dx], on = v > floor_bg;
+        n += on, si += on * v, sdx += on * dx, sdxi += static_cast<Moment>(on * v) * dx;
       }
+      const double row_w = si - bg * n;
+      const double sx = sdx + static_cast<double>(ib) * n, sxi = sdxi + static_cast<double>(ib) * si;
+      sw += row_w, swx += sxi - bg * sx, swy += row_w * y;
+    }
     if (!(sw > 0)) break;
     w.x = swx / sw;
     w.y = swy / sw;
@@ -738,19 +1012,32 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
 
 // Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the
 // image of the circle's centre by ≈ ρ²·d (to first order). The dot (ρ = 1) gives c₁ = c₀ + d;
-// the inner edge of the code ring (ρ = 2) is centred at c₁ + 3d. Along a ray from c₁ in the
-// normalised frame, that edge is crossed at t ≈ 2s + 3·(d_u · e) (s absorbs a scale error of the
-// dot's ellipse); rays through the cores of the bright sectors give s and d_u by least squares,
-// and the centre reported is c₀ = c₁ − A·d_u.
+// the code ring's inner edge (ρ = 2) is centred at c₁ + 3d, its outer edge (ρ = 3) at c₁ + 8d.
+// Along a ray from c₁ in the normalised frame the edges are crossed at t₂ ≈ 2s₂ + 3·(δ·e) and
+// t₃ ≈ 3s₃ + 8·(δ·e) (s₂, s₃ absorb scale errors of the dot's ellipse, δ = A⁻¹d); rays through
+// the cores of the bright sectors give s₂, s₃ and δ by least squares (rays off by more than
+// 3σ dropped once: a neighbour's ring reaching in), and the centre reported is c₀ = c₁ − A·δ.
 template <typename T>
 void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
   const Affine aff(t);
   const int N = options_.bits, NS = 8, NA = N * NS;
   constexpr double kStep = 0.05;
-  Eigen::Matrix3d normal = Eigen::Matrix3d::Zero();
-  Eigen::Vector3d rhs = Eigen::Vector3d::Zero();
-  int n = 0;
+  // The level crossing between rho_a (on the side of value va) and rho_b, stepping from rho_a.
+  const auto crossing = [&](double cp, double sp, double rho_a, double rho_b, double va, double level) {
+    const double dir = rho_b > rho_a ? 1 : -1;
+    const bool rising = level > va;
+    double prev = va, x, y;
+    for (int step = 1; step * kStep <= std::abs(rho_b - rho_a) + 1e-9; ++step) {
+      const double rho = rho_a + dir * kStep * step;
+      aff.Map(rho, cp, sp, &x, &y);
+      const double v = Sample(im, x, y);
+      if (rising ? v >= level : v <= level) return rho - dir * kStep * (v - level) / (v - prev);
+      prev = v;
+    }
+    return -1.0;
+  };
+  rays_.clear();
   for (int k = 0; k < N; ++k) {
     if (!((cand->word >> k) & 1)) continue;
     for (int i = 2; i < NS - 2; ++i) {
@@ -761,31 +1048,43 @@ void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
       const double lo = Sample(im, x, y);
       aff.Map(2.5, cp, sp, &x, &y);
       const double hi = Sample(im, x, y);
-      if (hi - lo < 0.5 * cand->ring_contrast) continue;
-      const double level = 0.5 * (lo + hi);
-      double prev = lo, cross = -1;
-      for (int step = 1; step <= 20; ++step) {
-        const double rho = 1.5 + kStep * step;
-        aff.Map(rho, cp, sp, &x, &y);
-        const double v = Sample(im, x, y);
-        if (v >= level) {
-          cross = rho - kStep * (v - level) / std::max(v - prev, 1e-9);
-          break;
-        }
-        prev = v;
+      aff.Map(3.5, cp, sp, &x, &y);
+      const bool out_in = x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1;
+      const double out = out_in ? Sample(im, x, y) : hi;
+      if (hi - lo >= 0.5 * cand->ring_contrast) {
+        const double t2 = crossing(cp, sp, 1.5, 2.5, lo, 0.5 * (lo + hi));
+        if (t2 > 0) rays_.push_back({t2, {2, 0, 3 * cp, -3 * sp}});
       }
-      if (cross < 0) continue;
-      const Eigen::Vector3d row(2.0, 3.0 * cp, -3.0 * sp);
-      normal += row * row.transpose();
-      rhs += row * cross;
-      ++n;
+      if (hi - out >= 0.5 * cand->ring_contrast) {
+        const double t3 = crossing(cp, sp, 3.5, 2.5, out, 0.5 * (out + hi));
+        if (t3 > 0) rays_.push_back({t3, {0, 3, 8 * cp, -8 * sp}});
+      }
     }
   }
-  if (n < 8) return;
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(normal);
-  if (!(eig.eigenvalues()[0] > 0.05 * n)) return;  // bright sectors all on one side
-  const Eigen::Vector3d sol = normal.ldlt().solve(rhs);
-  const double dx = aff.m00 * sol[1] + aff.m01 * sol[2], dy = aff.m10 * sol[1] + aff.m11 * sol[2];
+  Eigen::Vector4d sol = Eigen::Vector4d::Zero();
+  for (int pass = 0; pass < 2; ++pass) {
+    Eigen::Matrix4d normal = Eigen::Matrix4d::Zero();
+    Eigen::Vector4d rhs = Eigen::Vector4d::Zero();
+    int n = 0;
+    double limit = std::numeric_limits<double>::infinity();
+    if (pass == 1) {
+      double ss = 0;
+      for (const EdgeRay& r : rays_) ss += std::pow(r.t - Eigen::Vector4d(r.row).dot(sol), 2);
+      limit = 3 * std::sqrt(ss / std::max<std::size_t>(1, rays_.size()));
+    }
+    for (const EdgeRay& r : rays_) {
+      const Eigen::Vector4d row(r.row);
+      if (std::abs(r.t - row.dot(sol)) > limit) continue;
+      normal += row * row.transpose();
+      rhs += row * r.t;
+      ++n;
+    }
+    if (n < 12 || normal(0, 0) == 0 || normal(1, 1) == 0) return;
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix4d> eig(normal);
+    if (!(eig.eigenvalues()[0] > 0.05 * n)) return;  // bright sectors all on one side
+    sol = normal.ldlt().solve(rhs);
+  }
+  const double dx = aff.m00 * sol[2] + aff.m01 * sol[3], dy = aff.m10 * sol[2] + aff.m11 * sol[3];
   if (!(std::hypot(dx, dy) < 0.25)) return;  // beyond any plausible bias: leave c₁
   t.x -= dx;
   t.y -= dy;

@@ -79,6 +79,14 @@ struct ImageView {
   T operator()(int x, int y) const { return data[y * stride + x]; }
 };
 
+namespace detail {
+// One linear piece of a threshold row: T(x) = min(top, v0 + slope·(x − x0)) on [xa, xb).
+struct RampPiece {
+  int xa, xb;
+  float v0, slope, x0;
+};
+}  // namespace detail
+
 class Detector {
  public:
   explicit Detector(const DetectionOptions& options = {});
@@ -99,6 +107,8 @@ class Detector {
     int run_begin, run_count;
     bool edge;
     bool suppressed;  // inside the ring zone of a coded target
+    double sum_xx = 0, sum_xy = 0, sum_yy = 0;
+    bool deferred = false;  // far from a filled ellipse: measured after the compact components
   };
   struct Candidate {
     Target t;
@@ -106,6 +116,7 @@ class Detector {
     int phase;              // of the read ring: sample index where sector 0 starts
     std::uint32_t word;     // the bits as read, sector 0 first
     double ring_contrast;   // DN
+    double ring_mid;        // DN, between the ring's dark and bright levels
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
@@ -117,6 +128,7 @@ class Detector {
   template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
   template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   double BackgroundAt(double x, double y) const;
   int Find(int i);
 
@@ -124,13 +136,16 @@ class Detector {
   DetectionResult result_;
   // background grid
   int grid_w_ = 0, grid_h_ = 0;
-  std::vector<float> grid_bg_, grid_tmp_, samples_, noise_;
+  std::vector<float> grid_bg_, samples_, noise_;
+  std::vector<std::uint16_t> grid_med_, cell_samples_;
   // segmentation
   std::vector<float> thr_row_f_;
   std::vector<std::uint8_t> thr_row8_;
   std::vector<std::uint16_t> thr_row_;
   template <typename T> std::vector<T>& ThresholdRow();
-  std::vector<std::uint8_t> mask_row_;
+  std::vector<std::uint16_t> block_min_;  // lowest threshold of each 64-pixel block of the row
+  std::vector<std::uint8_t> block_ready_;  // its thresholds are in the threshold row
+  std::vector<detail::RampPiece> ramps_;
   std::vector<Run> runs_;
   std::vector<int> parent_, label_, order_, comp_order_;
   std::vector<Component> comps_;
@@ -143,6 +158,10 @@ class Detector {
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
   std::vector<double> cos_, sin_;  // ring sample directions
+  struct EdgeRay {
+    double t, row[4];  // crossing, and its row of the least-squares system
+  };
+  std::vector<EdgeRay> rays_;  // of CorrectPerspective
 };
 
 // One-shot convenience (allocates a Detector).
