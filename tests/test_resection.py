@@ -42,8 +42,10 @@ def make_scene(seed=0, distance=1100.0, noise_px=0.0, n=60, relief_mm=30.0, tilt
 
 def pose_error(a: Pose, b: Pose):
     dt = np.linalg.norm(a.t - b.t)
-    cos = np.clip((np.trace(a.R.T @ b.R) - 1) / 2, -1, 1)
-    return dt, np.degrees(np.arccos(cos))
+    # The angle from both sin and cos: arccos alone cannot resolve angles below ~2e-8 rad.
+    D = a.R.T @ b.R
+    sin = np.linalg.norm([D[2, 1] - D[1, 2], D[0, 2] - D[2, 0], D[1, 0] - D[0, 1]]) / 2
+    return dt, np.degrees(np.arctan2(sin, (np.trace(D) - 1) / 2))
 
 
 def assert_honest(r, truth: Pose, what=""):

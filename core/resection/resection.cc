@@ -173,6 +173,14 @@ bool Evaluate(const Camera& camera, const FieldPoints& world, const ImagePoints&
   return true;
 }
 
+// Every ⌊n/m⌋-th index of n (about m of them, all if n < 2m).
+std::vector<int> Spread(int n, int m) {
+  const int stride = std::max(1, n / std::max(1, m));
+  std::vector<int> idx;
+  for (int k = 0; k < n; k += stride) idx.push_back(k);
+  return idx;
+}
+
 // Rows of `m` listed in `idx`.
 template <typename M>
 M Rows(const M& m, const std::vector<int>& idx) {
@@ -259,8 +267,13 @@ struct PlaneFrame {
 PlaneFrame FitPlane(const FieldPoints& X) {
   PlaneFrame f;
   f.origin = X.colwise().mean().transpose();
-  const Eigen::Matrix<double, Eigen::Dynamic, 3> c = X.rowwise() - f.origin.transpose();
-  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig(c.transpose() * c / std::max<Eigen::Index>(1, X.rows()));
+  Eigen::Matrix3d scatter = Eigen::Matrix3d::Zero();
+  for (Eigen::Index i = 0; i < X.rows(); ++i) {
+    const Eigen::Vector3d c = X.row(i).transpose() - f.origin;
+    scatter.noalias() += c * c.transpose();
+  }
+  Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> eig;
+  eig.computeDirect(scatter / std::max<Eigen::Index>(1, X.rows()));  // closed form for 3×3
   // Eigenvalues ascending: columns 2, 1 are the in-plane axes, 0 the normal.
   f.axes.col(0) = eig.eigenvectors().col(2);
   f.axes.col(1) = eig.eigenvectors().col(1);
@@ -483,11 +496,9 @@ RefineResult RefinePose(const Camera& camera, const FieldPoints& world, const Im
   if (opt.coarse_points > 0 && n >= 2 * opt.coarse_points) {
     // Far from the solution the step hardly depends on how many points there are: iterate on
     // an evenly spread subset to 1e-5 (about σ of such a subset), then finish on all points.
-    const Eigen::Index stride = n / opt.coarse_points;
-    const Eigen::Index m = (n + stride - 1) / stride;
-    FieldPoints w(m, 3);
-    ImagePoints p(m, 2);
-    for (Eigen::Index k = 0; k < m; ++k) w.row(k) = world.row(k * stride), p.row(k) = image_px.row(k * stride);
+    const std::vector<int> subset = Spread(static_cast<int>(n), opt.coarse_points);
+    const FieldPoints w = Rows(world, subset);
+    const ImagePoints p = Rows(image_px, subset);
     // The same minimum of the same subset leads to the same solution: no need to go on.
     std::vector<RefineResult> coarse_known;
     std::vector<int> coarse_index;
@@ -877,10 +888,14 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
     Pose dlt;
     if (!solver.planar_minimal && DltPose(solver.world, xn0, &dlt)) starts.push_back({dlt, "dlt"});
     for (const Pose& start : PlanarPosesIn(plane, solver.world, xn0)) starts.push_back({start, "ippe"});
-    // The start that fits best first; later ones stop when they run into a minimum found.
+    // The start that fits best first (judged on every few points); later ones stop when they
+    // run into a minimum found.
+    const std::vector<int> probe = Spread(static_cast<int>(solver.world.rows()), kCoarsePoints);
+    const FieldPoints probe_world = Rows(solver.world, probe);
+    const ImagePoints probe_px = Rows(solver.px, probe);
     std::vector<double> start_cost(starts.size(), HUGE_VAL);
     for (size_t k = 0; k < starts.size(); ++k)
-      Evaluate(camera, solver.world, solver.px, starts[k].first.R, starts[k].first.t, &start_cost[k], nullptr, nullptr);
+      Evaluate(camera, probe_world, probe_px, starts[k].first.R, starts[k].first.t, &start_cost[k], nullptr, nullptr);
     std::vector<size_t> order(starts.size());
     for (size_t k = 0; k < order.size(); ++k) order[k] = k;
     std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return start_cost[a] < start_cost[b]; });
@@ -966,7 +981,8 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   {
     const Eigen::RowVector2d mean = p.colwise().mean();
     const ImagePoints c = p.rowwise() - mean;
-    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig(c.transpose() * c, Eigen::EigenvaluesOnly);
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix2d> eig;
+    eig.computeDirect(c.transpose() * c, Eigen::EigenvaluesOnly);
     sum.line_ratio = std::sqrt(std::max(0.0, eig.eigenvalues()[0]) / std::max(1e-300, eig.eigenvalues()[1]));
     const Eigen::RowVector2d lo = p.colwise().minCoeff(), hi = p.colwise().maxCoeff();
     sum.coverage = (hi - lo).prod() / (static_cast<double>(camera.width()) * camera.height());
