@@ -356,25 +356,24 @@ def test_a_killed_camera_is_found_lost_within_a_bounded_wait(served, trigger):
     assert len(os.listdir("/proc/self/task")) <= native_threads
 
 
-def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_path):
-    """12-bit content in 16-bit words (what a Mono12 camera sends unpacked), served as Mono16."""
-    import json
-
-    import photopose
+@pytest.fixture
+def frame12(samples, tmp_path):
+    """The shared sample 0 widened to 12-bit content (v << 4 plus random low bits), its truth,
+    and a 16-bit PNG of it shifted up 4 bits plus 4 random bits more, which the mock's Mono12
+    must drop again."""
     from photopose.imageio import read_image
 
     truth = json.loads((samples / "truth.json").read_text())["images"][0]
     image8 = read_image(samples / truth["image"])
     rng = np.random.default_rng(12)
     image12 = (image8.astype(np.uint16) << 4) | rng.integers(0, 16, image8.shape, dtype=np.uint16)
-    write_image(tmp_path / "frame12.png", image12)
-    with MockGigECamera([tmp_path / "frame12.png"]), aravis(address=ADDRESS, pixel_format="Mono16", packet_size=8000) as src:
-        assert src.info()["pixel_format"] == "Mono16"
-        frame = src.grab(3.0)
-        assert frame.ok and frame.image.dtype == np.uint16 and frame.image.shape == image8.shape
-        np.testing.assert_array_equal(frame.image, image12)
-        det = photopose.detect(frame.image, bits=14)
-        frame.release()
+    return image12, truth, tmp_path
+
+
+def _detects_the_coded_targets(image, truth):
+    import photopose
+
+    det = photopose.detect(image, bits=14)
     coded = {t["id"]: (t["x"], t["y"]) for t in truth["targets"] if t["coded"]}
     found = {int(i): xy for i, xy in zip(det.ids, det.xy) if i in coded}
     assert len(found) >= 0.9 * len(coded)
@@ -382,10 +381,46 @@ def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(samples, tmp_pa
     assert np.median(errors) < 0.03 and max(errors) < 0.1
 
 
+def test_mono16_frames_arrive_exactly_and_detection_runs_on_them(frame12):
+    """12-bit content in 16-bit words, served as Mono16 from a 16-bit file holding it as is."""
+    image12, truth, tmp_path = frame12
+    write_image(tmp_path / "frame12.png", image12)
+    with MockGigECamera([tmp_path / "frame12.png"]), aravis(address=ADDRESS, pixel_format="Mono16", packet_size=8000) as src:
+        assert src.info()["pixel_format"] == "Mono16"
+        frame = src.grab(3.0)
+        assert frame.ok and frame.image.dtype == np.uint16 and frame.image.shape == image12.shape
+        np.testing.assert_array_equal(frame.image, image12)
+        image = frame.image.copy()
+        frame.release()
+    _detects_the_coded_targets(image, truth)
+
+
+def test_mono12_frames_arrive_exactly_and_detection_runs_on_them(frame12):
+    """A camera offering Mono12 (the mock's GenICam XML with the entry added) sends 12-bit
+    pixels unpacked, 2 bytes each: the driver delivers exactly those values (0..4095)."""
+    image12, truth, tmp_path = frame12
+    rng = np.random.default_rng(13)
+    write_image(tmp_path / "frame16.png", (image12 << 4) | rng.integers(0, 16, image12.shape, dtype=np.uint16))
+    with MockGigECamera([tmp_path / "frame16.png"]), aravis(address=ADDRESS, pixel_format="Mono12", packet_size=8000) as src:
+        info = src.info()  # read back from the camera's PixelFormat register over GVCP
+        assert info["pixel_format"] == "Mono12" and info["payload_bytes"] == image12.size * 2
+        frames = [src.grab(3.0) for _ in range(2)]
+        assert all(f.ok and f.image.dtype == np.uint16 and f.image.shape == image12.shape for f in frames)
+        for f in frames:
+            np.testing.assert_array_equal(f.image, image12)
+        image = frames[0].image.copy()
+        for f in frames:
+            f.release()
+    assert image.max() <= 4095 and image.max() > 4000  # 12-bit values, full range, not scaled
+    _detects_the_coded_targets(image, truth)
+
+
 def test_mono12_is_refused_by_a_camera_without_it(served):
     paths, _ = served
-    with MockGigECamera(paths), pytest.raises(ValueError, match="pixel_format Mono12"):
+    with MockGigECamera(paths, mono12=False), pytest.raises(ValueError, match="pixel_format Mono12"):
         aravis(address=ADDRESS, pixel_format="Mono12").open()
+    with MockGigECamera(paths, mono12=False), aravis(address=ADDRESS, pixel_format="Mono16") as src:
+        assert src.grab(2.0).ok  # the stock formats still work on it
 
 
 def test_heartbeat_timeout_is_written_and_aravis_heartbeat_keeps_control(served):

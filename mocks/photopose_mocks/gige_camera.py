@@ -1,7 +1,8 @@
 """Runs the mock GigE Vision camera (mocks/gige_camera/, the `photopose-mock-gige` program)
 serving image files over real GVCP/GVSP on a loopback address.
 
-The fake keeps its settings between clients, so start a fresh one per test; ``kill()`` and
+It offers Mono8, Mono12 and Mono16 (``mono12=False``: the stock fake's Mono8 and Mono16 only,
+a camera without Mono12). The fake keeps its settings between clients, so start a fresh one per test; ``kill()`` and
 ``start()`` simulate a camera that dies (cable pulled) and comes back.
 """
 
@@ -33,12 +34,14 @@ def binary() -> str:
 class MockGigECamera:
     """``with MockGigECamera(["a.png", "b.png"]) as cam: ...`` serves a.png, b.png, a.png, …"""
 
-    def __init__(self, files, address: str = "127.0.0.1", serial: str = "PP0001", lost_ratio: float = 0.0, trigger_rate_hz: float = 500.0):
+    def __init__(self, files, address: str = "127.0.0.1", serial: str = "PP0001", lost_ratio: float = 0.0, trigger_rate_hz: float = 500.0,
+                 mono12: bool = True):
         if not ipaddress.ip_address(address).is_loopback:
             raise ValueError(f"the mock camera serves loopback addresses only, not {address}")
         self.files = [os.fspath(f) for f in files]
         self.address, self.serial = address, serial
-        self.args = ["--address", address, "--serial", serial, "--lost-ratio", str(lost_ratio), "--trigger-rate", str(trigger_rate_hz)]
+        self.args = ["--address", address, "--serial", serial, "--lost-ratio", str(lost_ratio), "--trigger-rate", str(trigger_rate_hz),
+                     "--mono12", "yes" if mono12 else "no"]
         self.process: subprocess.Popen | None = None
 
     def start(self, timeout_s: float = 10.0) -> "MockGigECamera":
