@@ -89,6 +89,59 @@ inline float Sample(const ImageView<T>& im, double x, double y) {
   return top + fy * (bot - top);
 }
 
+// Sample at four points (x[k], y[k]): Sample's operations in Sample's order, in four SSE lanes
+// (the ring reading is mostly these samples); the pixel loads stay scalar.
+template <typename T>
+inline void Sample4(const ImageView<T>& im, const double* x, const double* y, float* out) {
+#ifdef __SSE2__
+  const auto min32 = [](__m128i a, __m128i b) {  // SSE2 has no pminsd
+    const __m128i gt = _mm_cmpgt_epi32(a, b);
+    return _mm_or_si128(_mm_and_si128(gt, b), _mm_andnot_si128(gt, a));
+  };
+  const auto split = [&](const double* v, int lim, __m128i* i0, __m128* f) {
+    // Set from scalars, not loaded: the caller's scalar stores would not forward to a 16-byte load.
+    const __m128d lo = _mm_set_pd(v[1], v[0]), hi = _mm_set_pd(v[3], v[2]);
+    *i0 = min32(_mm_unpacklo_epi64(_mm_cvttpd_epi32(lo), _mm_cvttpd_epi32(hi)), _mm_set1_epi32(lim));
+    *f = _mm_movelh_ps(_mm_cvtpd_ps(_mm_sub_pd(lo, _mm_cvtepi32_pd(*i0))),
+                       _mm_cvtpd_ps(_mm_sub_pd(hi, _mm_cvtepi32_pd(_mm_srli_si128(*i0, 8)))));
+  };
+  __m128i xi, yi;
+  __m128 fx, fy;
+  split(x, im.width - 2, &xi, &fx);
+  split(y, im.height - 2, &yi, &fy);
+  alignas(16) std::int32_t x0[4], y0[4];
+  _mm_store_si128(reinterpret_cast<__m128i*>(x0), xi);
+  _mm_store_si128(reinterpret_cast<__m128i*>(y0), yi);
+  const T* p[4];
+  for (int k = 0; k < 4; ++k) p[k] = im.data + y0[k] * im.stride + x0[k];
+  // Lanes built in registers: scalar stores read back as one vector would stall store forwarding.
+  __m128 p00, p01, p10, p11;
+  if constexpr (std::is_same_v<T, std::uint8_t>) {  // a pixel and its right neighbour in one 16-bit load
+    const auto pair = [](const std::uint8_t* q) {
+      std::uint16_t v;
+      std::memcpy(&v, q, 2);
+      return static_cast<short>(v);
+    };
+    const std::ptrdiff_t s = im.stride;
+    const __m128i w = _mm_set_epi16(pair(p[3] + s), pair(p[2] + s), pair(p[1] + s), pair(p[0] + s),
+                                    pair(p[3]), pair(p[2]), pair(p[1]), pair(p[0]));
+    const __m128i left = _mm_and_si128(w, _mm_set1_epi16(0xff)), right = _mm_srli_epi16(w, 8), z = _mm_setzero_si128();
+    p00 = _mm_cvtepi32_ps(_mm_unpacklo_epi16(left, z)); p10 = _mm_cvtepi32_ps(_mm_unpackhi_epi16(left, z));
+    p01 = _mm_cvtepi32_ps(_mm_unpacklo_epi16(right, z)); p11 = _mm_cvtepi32_ps(_mm_unpackhi_epi16(right, z));
+  } else {
+    const auto gather = [&](std::ptrdiff_t o) {
+      return _mm_cvtepi32_ps(_mm_set_epi32(p[3][o], p[2][o], p[1][o], p[0][o]));
+    };
+    p00 = gather(0); p01 = gather(1); p10 = gather(im.stride); p11 = gather(im.stride + 1);
+  }
+  const __m128 top = _mm_add_ps(p00, _mm_mul_ps(fx, _mm_sub_ps(p01, p00)));
+  const __m128 bot = _mm_add_ps(p10, _mm_mul_ps(fx, _mm_sub_ps(p11, p10)));
+  _mm_storeu_ps(out, _mm_add_ps(top, _mm_mul_ps(fy, _mm_sub_ps(bot, top))));
+#else
+  for (int k = 0; k < 4; ++k) out[k] = Sample(im, x[k], y[k]);
+#endif
+}
+
 // The affine map of the dot's ellipse: p = c + A·(ρ cos φ, −ρ sin φ). A = R(θ)·diag(a, b) has
 // det > 0 and (cos φ, −sin φ) turns counter-clockwise on screen (y down) as φ grows, so
 // increasing φ is counter-clockwise as seen on the target's face (SPEC.md §3).
@@ -864,11 +917,20 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   // to the dot's own brightness (same retro-reflective material).
   float* prof = ring_.data() + NA;
   samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
+  const auto in_frame = [&](double x, double y) { return x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1; };
   int m = 0;
-  for (int j = 0; j < NA; ++j) {
-    double x, y;
-    aff.Map(kRho[1], cos_[j], sin_[j], &x, &y);
-    if (inside || (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1)) samples_[m++] = prof[j] = Sample(im, x, y);
+  for (int j = 0; j < NA; j += 4) {  // NA = 8N; points outside the frame are sampled at (0, 0) and dropped
+    double x[4], y[4];
+    bool ok[4];
+    for (int k = 0; k < 4; ++k) {
+      aff.Map(kRho[1], cos_[j + k], sin_[j + k], &x[k], &y[k]);
+      ok[k] = inside || in_frame(x[k], y[k]);
+      if (!ok[k]) x[k] = y[k] = 0;
+    }
+    float v[4];
+    Sample4(im, x, y, v);
+    for (int k = 0; k < 4; ++k)
+      if (ok[k]) samples_[m++] = prof[j + k] = v[k];
   }
   if (m < NA / 4) return;
   const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
@@ -882,13 +944,17 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     return;
   }
   const bool outside_in = within(kRho[4]);
-  for (int j = 0; j < NA; ++j)
-    for (int p : {0, 2, 3, 4}) {
-      double x, y;
-      aff.Map(kRho[p], cos_[j], sin_[j], &x, &y);
-      const bool ok = p != 4 || outside_in || (x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1);
-      ring_[p * NA + j] = ok ? Sample(im, x, y) : std::numeric_limits<float>::quiet_NaN();
-    }
+  static const int kRest[4] = {0, 2, 3, 4};
+  for (int j = 0; j < NA; ++j) {
+    double x[4], y[4];
+    for (int k = 0; k < 4; ++k) aff.Map(kRho[kRest[k]], cos_[j], sin_[j], &x[k], &y[k]);
+    const bool out_ok = outside_in || in_frame(x[3], y[3]);  // the outside may leave the frame
+    if (!out_ok) x[3] = y[3] = 0;
+    float v[4];
+    Sample4(im, x, y, v);
+    for (int k = 0; k < 4; ++k) ring_[kRest[k] * NA + j] = v[k];
+    if (!out_ok) ring_[4 * NA + j] = std::numeric_limits<float>::quiet_NaN();
+  }
   m = 0;
   for (int j = 0; j < 2 * NA; ++j)
     if (!std::isnan(ring_[3 * NA + j])) samples_[m++] = ring_[3 * NA + j];
