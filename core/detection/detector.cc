@@ -268,7 +268,7 @@ inline int ThresholdAt(const RampPiece& q, int x, float top) {
 // out[x] for x in [xa, xb) of piece q (vectorises: no aliasing state).
 template <typename T>
 void Ramp(T* out, int xa, int xb, RampPiece q, float top) {
-  for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(static_cast<int>(std::min(top, q.v0 + q.slope * (x - q.x0))));
+  for (int x = xa; x < xb; ++x) out[x] = static_cast<T>(ThresholdAt<T>(q, x, top));
 }
 
 // j mod n for 0 <= j < 2n (ring indices run less than one turn past the end), without the
