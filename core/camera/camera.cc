@@ -240,9 +240,9 @@ void CameraConversionOptions::Check() const {
   PHOTOPOSE_CHECK(max_iterations > 0, "max_iterations must be > 0");
 }
 
-// The target model's parameters that reproduce the source's pinhole part exactly.
 namespace {
 
+// The target model's parameters that reproduce the source's pinhole part exactly.
 std::vector<double> PinholeStart(const Camera& src, CameraModel to, double pixel_size_mm) {
   const double half_w = 0.5 * (src.width() - 1), half_h = 0.5 * (src.height() - 1);
   if (to == CameraModel::kAustralis) {
