@@ -85,7 +85,7 @@ def run(args) -> int:
     except ValueError as e:
         raise InputError(None, str(e)) from None
 
-    frames, errors = [], []
+    frames = []
     start = time.monotonic()
     try:
         source.open()
@@ -94,7 +94,6 @@ def run(args) -> int:
             try:
                 frame = source.grab(args.timeout_s)
             except CameraError as e:
-                errors.append(str(e))
                 frames.append({"index": i, "status": "lost", "error": str(e)})
                 continue
             entry = {"index": i, "status": frame.status, "frame_id": frame.frame_id, "timestamp_ns": frame.timestamp_ns}
