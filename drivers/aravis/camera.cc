@@ -366,6 +366,10 @@ void Camera::Lost(const std::string& why) {
   throw LinkError(Name() + " lost: " + why);
 }
 
+void Camera::LostIfControlLost() {
+  if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
+}
+
 void Camera::Reconnect(double deadline_s) {
   while (!connected()) {
     double now = NowS();
@@ -397,7 +401,7 @@ Frame Camera::Grab(double timeout_s) {
     if (lost_reason_.empty() && counts_.lost == 0) throw LinkError(Name() + " is not open");
     Reconnect(deadline);
   }
-  if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
+  LostIfControlLost();
   if (options_.trigger == TriggerMode::kSoftware) {
     // A frame already waiting belongs to an earlier trigger: never hand it on as this one's.
     while (ArvBuffer* stale = stream_->TryPop()) {
@@ -411,12 +415,12 @@ Frame Camera::Grab(double timeout_s) {
     double left = deadline - NowS();
     buffer = stream_->Pop(static_cast<uint64_t>(std::clamp(std::min(left, kWaitSliceS), 0.001, 1.0) * 1e6));
     if (buffer != nullptr || left <= kWaitSliceS) break;
-    if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
+    LostIfControlLost();
   }
   Frame frame;
   if (buffer == nullptr) {
     ++counts_.grab_timeouts;
-    if (device_->control_lost()) Lost("control channel lost (no heartbeat answer)");
+    LostIfControlLost();
     if (!GvcpAnswers(address_, Ms(options_.link_timeout_s)))
       Lost("no frame within the timeout, and no answer to a unicast discovery");
     frame.status = FrameStatus::kTimeout;

@@ -148,6 +148,8 @@ class Camera {
   // retries (stopping the stream channel, leaving control), seconds a grab should not block.
   void Disconnect(bool camera_gone = false);
   [[noreturn]] void Lost(const std::string& why);
+  // Lost() when Aravis signalled control-lost (the camera stopped answering heartbeats).
+  void LostIfControlLost();
   void Reconnect(double deadline_s);
   Options options_;
   std::string address_;
