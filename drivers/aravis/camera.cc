@@ -179,12 +179,14 @@ void Device::Apply(const Options& o, const std::string& address) {
         RefuseIf(error, "frame_rate_hz");
       }
       break;
-    case TriggerMode::kSoftware:
-      if (!arv_camera_is_software_trigger_supported(camera_, &error))
-        throw std::invalid_argument("trigger software: the camera has no software trigger");
+    case TriggerMode::kSoftware: {
+      const bool supported = arv_camera_is_software_trigger_supported(camera_, &error);
+      ThrowIf(error, "asking whether the camera has a software trigger");
+      if (!supported) throw std::invalid_argument("trigger software: the camera has no software trigger");
       arv_camera_set_trigger(camera_, "Software", &error);
       RefuseIf(error, "trigger software");
       break;
+    }
     case TriggerMode::kLine:
       arv_camera_set_trigger(camera_, o.trigger_line.c_str(), &error);
       RefuseIf(error, "trigger_line " + o.trigger_line);
