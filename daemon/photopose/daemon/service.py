@@ -419,8 +419,8 @@ class Daemon:
 
     async def _measure(self, commanded: np.ndarray | None) -> Outcome:
         """Trigger, grab, compute. Never raises: every failure is an Outcome with its code."""
-        if self.device_error():
-            return Outcome.failed(self.device_error(), "camera not available" if self.camera_error else "tracker not connected")
+        if err := self.device_error():
+            return Outcome.failed(err, "camera not available" if self.camera_error else "tracker not connected")
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
         try:
@@ -545,7 +545,7 @@ class Daemon:
 
         try:
             point = await tracked
-        except (TrackerError, asyncio.TimeoutError, TimeoutError) as e:
+        except (TrackerError, TimeoutError) as e:  # asyncio.TimeoutError is TimeoutError (3.11+)
             self.stats["tracker_errors"] += 1
             log.warning("tracker check of %d failed: %s", request_id, e, extra={"event": "tracker_failed"})
             return
