@@ -381,6 +381,7 @@ def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **optio
     signal = np.zeros((H, W), np.float32)
     support_of, core_of = {}, {}
     records = []
+    ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)  # rim samples of each target
     for i in np.argsort(-dist):  # far to near, so a raised target hides what is behind it
         if C[i, 2] <= 0 or cos_inc[i] <= 0 or not np.isfinite(centre_px[i]).all():
             continue
@@ -405,9 +406,9 @@ def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **optio
         view += (level * cov).astype(np.float32)
         support_of[i] = (x0, y0, support)
         core_of[i] = (x0, y0, core)
-        ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
-        dot_rim = cam.project(C[i] + scene.radius_mm[i] * (np.cos(ang)[:, None] * U[i] + np.sin(ang)[:, None] * V[i]))
-        out_rim = cam.project(C[i] + outer[i] * scene.radius_mm[i] * (np.cos(ang)[:, None] * U[i] + np.sin(ang)[:, None] * V[i]))
+        rim = np.cos(ang)[:, None] * U[i] + np.sin(ang)[:, None] * V[i]  # unit circle in the target's plane
+        dot_rim = cam.project(C[i] + scene.radius_mm[i] * rim)
+        out_rim = cam.project(C[i] + outer[i] * scene.radius_mm[i] * rim)
         m = opts.edge_margin_px
         in_frame = bool((out_rim[:, 0] >= -0.5 + m).all() and (out_rim[:, 0] <= W - 0.5 - m).all()
                         and (out_rim[:, 1] >= -0.5 + m).all() and (out_rim[:, 1] <= H - 0.5 - m).all())
