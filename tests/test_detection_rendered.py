@@ -41,3 +41,35 @@ def test_rings_hidden_by_a_raised_target_or_crossed_by_a_cable_tie_get_no_wrong_
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     stats = evaluate_rendered([1369], occluders=3, glints=4, cable_ties=2)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
+
+
+def _raised_pair(raised: int, roll_deg: float):
+    """Two coded targets (r = 4 mm) 4.4 r apart, target `raised` 3 mm nearer the camera: its
+    sticker hides the other's ring up to its annulus and its own ring lies over the other's
+    annulus. Returns (front id, back id, {reported id: x px}) and the truth."""
+    from photopose_mocks import scenes
+
+    codes = scenes.valid_codes(14)
+    ids = [int(codes[-1]), int(codes[-2])]
+    r, d = 4.0, 4.4 * 4.0
+    heights = [3.0 if k == raised else 0.0 for k in range(2)]
+    scene = scenes.Scene(ids=ids, coded=[True, True], centres=[[0, 0, heights[0]], [d, 0, heights[1]]],
+                         normals=[[0, 0, 1]] * 2, u_axes=[[1, 0, 0]] * 2, radius_mm=r, reflectivity=1.0)
+    pose = scenes.look_at((d / 2 + 30, 10, 700), (d / 2, 0, 0), roll_deg=roll_deg)
+    rendered = render.render_frame(scenes.sample_camera(), pose, scene, seed=1, blur_sigma_px=0.8)
+    return ids[raised], ids[1 - raised], rendered
+
+
+@pytest.mark.parametrize("raised", [0, 1])
+@pytest.mark.parametrize("roll_deg", [0.0, 60.0, 150.0])
+def test_raised_target_in_front_keeps_its_id_the_one_behind_loses_it(raised, roll_deg):
+    import photopose
+
+    front, back, rendered = _raised_pair(raised, roll_deg)
+    truth = {t["id"]: t for t in rendered.truth["targets"]}
+    assert truth[back]["occluded_by"] == [front] and truth[front]["fully_visible"]
+    det = photopose.detect(rendered.image, bits=14)
+    assert len(det) == 2
+    near_front = np.hypot(*(det.xy - [truth[front]["x"], truth[front]["y"]]).T) < 1.0
+    assert det.ids[near_front].tolist() == [front]
+    assert det.ids[~near_front].tolist() == [-1]

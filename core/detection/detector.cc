@@ -419,9 +419,10 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
 // 2000 rendered frames before this test):
 // - A raised target in front hides part of the ring behind its sticker, dark like a 0 sector.
 //   To flip a 1 unseen the sticker (to 3r coded, 2r plain, as rendered) must cover a sector's
-//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. Which of
-//   the two is in front is not known: both lose their IDs. (On the samples neighbours' rings
-//   come closer than 3r without overlapping.)
+//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. The ring
+//   keeps its ID only if the image shows it in front of every such target (InFront); else
+//   (behind, or not known) it loses it. (On the samples neighbours' rings come closer than 3r
+//   without overlapping.)
 // - Something bright across a 0 sector (a cable tie, a glint) makes it a 1. Such things go on
 //   beyond the ring: a 1 sector that is still bright at kBeyondRho, where no other target's
 //   pattern explains it, is not trusted.
@@ -440,12 +441,28 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
       if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
       const Affine other(o.t);
-      doubtful = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
-      for (int k = 0; k < kRim && !doubtful; ++k) {
+      bool reaches = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
+      for (int k = 0; k < kRim && !reaches; ++k) {
         double x, y;
         other.Map(o.t.coded ? kRingOuter : kPlainGround, std::cos(2 * kPi * k / kRim), std::sin(2 * kPi * k / kRim), &x, &y);
-        doubtful = aff.Rho(x, y) < kHiddenRho;
+        reaches = aff.Rho(x, y) < kHiddenRho;
       }
+      // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
+      // flipped: partly covered, the rest shows the true bit and the consistency test fails.
+      const double extent_rho = (o.t.coded ? kRingOuter : kPlainGround) + 1.0 / o.t.b;
+      bool covers = false;
+      for (int k = 0; k < N && reaches && !covers; ++k) {
+        covers = true;
+        for (int i = 2; i < NS - 2 && covers; ++i) {
+          const int j = Wrap(c.phase + NS * k + i, NA);
+          for (const double rho : {2.25, 2.5, 2.75}) {
+            double x, y;
+            aff.Map(rho, cos_[j], sin_[j], &x, &y);
+            covers = covers && other.Rho2(x, y) < extent_rho * extent_rho;
+          }
+        }
+      }
+      doubtful = covers && !InFront(im, c, o);
       if (doubtful) break;
     }
     for (int k = 0; k < N && !doubtful; ++k) {
@@ -468,6 +485,83 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       ++result_.summary.rings_unread;
     }
   }
+}
+
+// Whether the image shows `front` (its ring read) in front of `back` where their stickers
+// overlap. Front's pattern is known there (its dot, dark annulus and read sectors); well inside
+// them (blur) the image must match it nowhere the other way by 20 % of the ring's contrast —
+// else an occluder, a glint or back itself lies over front. Evidence that back is not in front,
+// either of:
+// - front's bright over back's dark (its annulus, a read 0 sector) is bright, at kMinShown
+//   pixels and at 3 of 4 such pixels (a glint or a third object covers few);
+// - kMinSplit radial segments across back's ring (ρ 2..3) hold both front's bright and front's
+//   dark: were back in front, each would lie in one of its sectors, all bright or all dark,
+//   whatever its code.
+template <typename T>
+bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Candidate& back) const {
+  constexpr int kMinShown = 4, kMinSplit = 8;
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  // +1 well inside a bright part of x's pattern, −1 well inside a dark part, 0 elsewhere.
+  const auto pattern = [&](const Candidate& x, const Affine& ax, double px, double py, double* rho_out = nullptr) {
+    const double margin = std::max(0.15, 1.2 / x.t.b);  // ρ units: 1.2 px or more from an edge
+    const double dx = px - ax.cx, dy = py - ax.cy;
+    const double u = ax.i00 * dx + ax.i01 * dy, v = ax.i10 * dx + ax.i11 * dy;
+    const double rho = std::sqrt(u * u + v * v);
+    if (rho_out) *rho_out = rho;
+    if (rho < 1 - margin) return 1;
+    if (rho > 1 + margin && rho < 2 - margin) return -1;
+    if (!x.read || rho < 2 + margin || rho > kRingOuter - margin) return 0;
+    // (u, v) = ρ (cos φ, −sin φ); sample j is at φ = 2π (j + ½) / NA and sector k holds samples
+    // phase + NS k .. + NS − 1, so q below is NS k + (position in the sector, 0..NS).
+    double q = std::atan2(-v, u) / (2 * kPi) * NA - x.phase;
+    q -= std::floor(q / NA) * NA;
+    const int k = std::min(static_cast<int>(q / NS), N - 1);
+    const double w = q - NS * k;
+    if (w < 2 || w > NS - 2) return 0;  // the core, samples 2..NS − 3 as in Decode
+    return ((x.word >> k) & 1) ? 1 : -1;
+  };
+  const Affine af(front.t), ab(back.t);
+  const double back_outer = back.t.coded ? kRingOuter : kPlainGround;
+  const double ef = kRingOuter * front.t.a, eb = back_outer * back.t.a;
+  const int x0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.x - ef, back.t.x - eb))));
+  const int y0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.y - ef, back.t.y - eb))));
+  const int x1 = std::min(im.width - 1, static_cast<int>(std::min(front.t.x + ef, back.t.x + eb)));
+  const int y1 = std::min(im.height - 1, static_cast<int>(std::min(front.t.y + ef, back.t.y + eb)));
+  const double thr_f = front.ring_mid, margin_f = 0.2 * front.ring_contrast;
+  const double thr_b = back.read ? back.ring_mid : back.half_level;
+  int shown = 0, hidden = 0;
+  for (int y = y0; y <= y1; ++y)
+    for (int x = x0; x <= x1; ++x) {
+      double rho_b;
+      const int pf = pattern(front, af, x, y);
+      if (pf == 0) continue;
+      const int pb = pattern(back, ab, x, y, &rho_b);
+      if (rho_b >= back_outer) continue;
+      const double v = im.data[static_cast<std::ptrdiff_t>(y) * im.stride + x];
+      if (pf > 0 ? v < thr_f - margin_f : v > thr_f + margin_f) return false;
+      if (pb != -pf) continue;
+      if (pf < 0 && v > thr_b) return false;
+      if (pf > 0) ++(v > thr_f ? shown : hidden);
+    }
+  if (shown >= kMinShown && shown >= 3 * hidden) return true;
+  if (!back.t.coded) return false;
+  const double m = std::max(0.15, 1.2 / back.t.b), step = 0.5 / back.t.b;
+  // Dark, but not an occluder (darker than the background, Decode).
+  const double occluded = front.t.background - std::max(4.0 * result_.summary.noise_sigma, 0.03 * front.ring_contrast);
+  int split = 0;
+  for (int j = 0; j < NA && split < kMinSplit; ++j) {
+    bool bright = false, dark = false;
+    for (double rho = 2 + m; rho <= kRingOuter - m; rho += step) {
+      double x, y;
+      ab.Map(rho, cos_[j], sin_[j], &x, &y);
+      if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1) continue;
+      const double v = Sample(im, x, y);
+      bright = bright || v > thr_f + margin_f;
+      dark = dark || (v < thr_f - margin_f && v > occluded && pattern(front, af, x, y) < 0);
+    }
+    split += bright && dark;
+  }
+  return split >= kMinSplit;
 }
 
 // Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
@@ -1011,6 +1105,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     return;
   }
   t.id = code;
+  cand->read = true;
   cand->phase = best_o;
   cand->word = word;
   cand->ring_contrast = contrast;

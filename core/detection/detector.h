@@ -117,6 +117,7 @@ class Detector {
     std::uint32_t word;     // the bits as read, sector 0 first
     double ring_contrast;   // DN
     double ring_mid;        // DN, between the ring's dark and bright levels
+    bool read = false;      // the ring was read (its ID may be dropped later)
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
@@ -129,6 +130,7 @@ class Detector {
   template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
+  template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
   double BackgroundAt(double x, double y) const;
   int Find(int i);
 
