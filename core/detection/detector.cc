@@ -166,37 +166,66 @@ struct Affine {
     return u * u + v * v;
   }
   double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
-  // The pixels [*x0, *x1] of row y with Rho2 <= r2, clipped to 0..width−1; false if none.
-  // Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx.
-  bool RowSpan(int y, double r2, int width, int* x0, int* x1) const {
-    const double dy = y - cy;
-    const double alpha = i00 * i00 + i10 * i10, beta = (i00 * i01 + i10 * i11) * dy;
-    const double gamma = (i01 * i01 + i11 * i11) * dy * dy;
-    const double disc = beta * beta - alpha * (gamma - r2);
-    if (!(disc >= 0)) return false;
-    const double root = std::sqrt(disc);
-    *x0 = std::max(0, static_cast<int>(std::ceil(cx + (-beta - root) / alpha)));
-    *x1 = std::min(width - 1, static_cast<int>(std::floor(cx + (-beta + root) / alpha)));
-    return *x0 <= *x1;
-  }
 };
 
-// The k-th smallest (0-based) of n <= 65535 values, decided bit by bit from the top: the largest t with
-// fewer than k + 1 values below it. Branch-free inner loops; a quickselect on noisy samples
-// mispredicts about every other comparison, which cost most of the background's time.
-inline int SelectKth(const std::uint16_t* v, int n, int k) {
-  unsigned all_or = 0, all_and = 0xffff;
-  for (int i = 0; i < n; ++i) all_or |= v[i], all_and &= v[i];
-  const unsigned differ = all_or ^ all_and;  // above its top bit all values agree
-  const int top = differ ? 31 - __builtin_clz(differ) : -1;
-  unsigned ans = top < 0 ? all_and : all_and & ~((2u << top) - 1);
-  for (int b = top; b >= 0; --b) {
-    const std::uint16_t t = static_cast<std::uint16_t>(ans | (1u << b));
-    std::uint16_t below = 0;  // n <= 65535 values: 16-bit lanes vectorise 8 at a time
-    for (int i = 0; i < n; ++i) below += v[i] < t;
-    if (below <= k) ans = t;
+// The pixels [*x0, *x1] of row y with Rho2 <= r2 of an Affine, clipped to 0..width−1; false if
+// none. Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx, so the bounds are
+// cx + (−β ∓ √(β² − α(γ − r2)))/α rounded inwards.
+class RowSpans {
+ public:
+  explicit RowSpans(const Affine& a)
+      : cx_(a.cx), cy_(a.cy), alpha_(a.i00 * a.i00 + a.i10 * a.i10), inv_alpha_(1 / alpha_),
+        beta_(a.i00 * a.i01 + a.i10 * a.i11), gamma_(a.i01 * a.i01 + a.i11 * a.i11) {}
+  bool operator()(int y, double r2, int width, int* x0, int* x1) const {
+    const double dy = y - cy_;
+    const double beta = beta_ * dy, gamma = gamma_ * dy * dy;
+    const double disc = beta * beta - alpha_ * (gamma - r2);
+    if (!(disc >= 0)) return false;
+    const double root = std::sqrt(disc);
+    *x0 = std::max(0, Round<true>(-beta - root));
+    *x1 = std::min(width - 1, Round<false>(-beta + root));
+    return *x0 <= *x1;
   }
-  return static_cast<int>(ans);
+
+ private:
+  // ⌈cx + s/α⌉ (up) or ⌊cx + s/α⌋ exactly as with the division, without dividing per row:
+  // below 1e6 px cx + s·(1/α) is within 1e-9 px of cx + s/α (a few ulps), so its integer part
+  // decides unless it lies within kDoubt of an integer; then the division is done.
+  template <bool up>
+  int Round(double s) const {
+    constexpr double kDoubt = 1e-7;
+    const double v = cx_ + s * inv_alpha_;
+    if (std::abs(v) < 1e6) {
+      const int i = static_cast<int>(v) - (static_cast<int>(v) > v);  // ⌊v⌋
+      const double f = v - i;  // exact
+      if (f > kDoubt && f < 1 - kDoubt) return up ? i + 1 : i;
+    }
+    const double exact = cx_ + s / alpha_;
+    return static_cast<int>(up ? std::ceil(exact) : std::floor(exact));
+  }
+  double cx_, cy_, alpha_, inv_alpha_, beta_, gamma_;
+};
+
+// The k-th smallest (0-based) of n <= 65535 unsigned integer keys, decided bit by bit from the
+// top: the largest t with at most k keys below it; above the keys' highest differing bit all
+// agree. Branch-free inner loops: a quickselect on noisy samples mispredicts about every other
+// comparison, which cost most of the background's time. (Splitting the keys on each bit and
+// keeping the side holding rank k was slower on the ring profiles: 0.59 against 0.45 µs a call.)
+template <typename Key>
+inline Key SelectKey(const Key* key, int n, int k) {
+  Key all_or = 0, all_and = static_cast<Key>(~Key{0});
+  for (int i = 0; i < n; ++i) all_or |= key[i], all_and &= key[i];
+  const Key differ = all_or ^ all_and;
+  if (differ == 0) return all_and;
+  const int top = 31 - __builtin_clz(differ);
+  Key ans = static_cast<Key>(all_and & ~((std::uint64_t{2} << top) - 1));
+  for (int b = top; b >= 0; --b) {
+    const Key t = static_cast<Key>(ans | (Key{1} << b));
+    Key below = 0;  // in the keys' width: 16-bit lanes vectorise 8 at a time
+    for (int i = 0; i < n; ++i) below += key[i] < t;
+    if (static_cast<int>(below) <= k) ans = t;
+  }
+  return ans;
 }
 
 #ifdef __SSE2__
@@ -278,30 +307,19 @@ inline int Wrap(int j, int n) { return j < n ? j : j - n; }
 // Rank of the median as Percentile(·, 0.5) takes it.
 inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
 
-// The element of rank round(q·(n − 1)), exactly as nth_element finds it, but decided bit by bit
-// like SelectKth on order-preserving integer keys of the floats (nth_element's mispredictions
-// cost ring reading a third of its time). Overwrites the range with the keys.
+// The element of rank round(q·(n − 1)), exactly as nth_element finds it, selected on
+// order-preserving integer keys of the floats (nth_element's mispredictions cost ring reading a
+// third of its time). Overwrites the range with the keys.
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
   const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
   std::uint32_t* key = reinterpret_cast<std::uint32_t*>(begin);
-  std::uint32_t all_or = 0, all_and = ~0u;
   for (int i = 0; i < n; ++i) {
     std::uint32_t b;
     std::memcpy(&b, begin + i, 4);
-    b = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
-    key[i] = b;
-    all_or |= b, all_and &= b;
+    key[i] = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
   }
-  const std::uint32_t differ = all_or ^ all_and;  // above its top bit all keys agree
-  const int top = differ ? 31 - __builtin_clz(differ) : -1;
-  std::uint32_t ans = top < 0 ? all_and : top == 31 ? 0 : all_and & ~((2u << top) - 1);
-  for (int b = top; b >= 0; --b) {
-    const std::uint32_t t = ans | (1u << b);
-    int below = 0;
-    for (int i = 0; i < n; ++i) below += key[i] < t;
-    if (below <= k) ans = t;
-  }
+  std::uint32_t ans = SelectKey(key, n, k);
   ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
   float out;
   std::memcpy(&out, &ans, 4);
@@ -544,7 +562,7 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
 // cell), then a 3x3 median over cells so that a cell filled by one large target still gets
 // the background around it. Noise σ: the median over cells of 1.4826·MAD. Samples are
-// integers, so the medians are found bit by bit (SelectKth), without quickselect's branches.
+// integers, so the medians are found bit by bit (SelectKey), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -563,10 +581,10 @@ void Detector::Background(const ImageView<T>& im) {
       for (int y = gy * cell + step / 2; y < y1; y += step)
         for (int x = gx * cell + step / 2; x < x1; x += step) v[n++] = im(x, y);
       if (n == 0) v[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
-      const int med = SelectKth(v, n, MedianRank(n));
+      const int med = SelectKey(v, n, MedianRank(n));
       for (int k = 0; k < n; ++k) v[k] = static_cast<std::uint16_t>(std::abs(v[k] - med));
       grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
-      noise_[gy * grid_w_ + gx] = 1.4826f * SelectKth(v, n, MedianRank(n));
+      noise_[gy * grid_w_ + gx] = 1.4826f * SelectKey(v, n, MedianRank(n));
     }
   }
   for (int gy = 0; gy < grid_h_; ++gy) {
@@ -574,7 +592,7 @@ void Detector::Background(const ImageView<T>& im) {
       int n = 0;
       for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
         for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) v[n++] = grid_med_[j * grid_w_ + i];
-      grid_bg_[gy * grid_w_ + gx] = SelectKth(v, n, MedianRank(n));
+      grid_bg_[gy * grid_w_ + gx] = SelectKey(v, n, MedianRank(n));
     }
   }
   for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
@@ -753,32 +771,35 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   const int wx0 = c.x0 - 1, wy0 = c.y0 - 1;
   const int ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
   blob_mask_.assign(static_cast<std::size_t>(ww) * wh, 0);
-  double peak = 0;
+  int peak_px = 0;  // integer max and sums: no chain of double operations per pixel
   for (int k = 0; k < c.run_count; ++k) {
     const Run& r = runs_[order_[c.run_begin + k]];
     const T* row = im.data + r.y * im.stride;
     std::uint8_t* m = blob_mask_.data() + (r.y - wy0) * ww - wx0;
     for (int x = r.x0; x <= r.x1; ++x) {
       m[x] = 1;
-      peak = std::max(peak, double(row[x]));
+      peak_px = std::max(peak_px, static_cast<int>(row[x]));
     }
   }
+  const double peak = peak_px;
   const double bg = BackgroundAt(0.5 * (c.x0 + c.x1), 0.5 * (c.y0 + c.y1));
   const double half = bg + 0.5 * (peak - bg);
-  // Half-maximum set (mask value 2) and its moments.
-  double n = 0, sx = 0, sy = 0;
+  // Half-maximum set (mask value 2) and its moments; a pixel is >= half iff it is >= ceil(half).
+  const int half_px = static_cast<int>(std::ceil(half));
+  std::int64_t n_px = 0, sx_px = 0, sy_px = 0;
   for (int k = 0; k < c.run_count; ++k) {  // over the component's runs, not its bounding box
     const Run& r = runs_[order_[c.run_begin + k]];
     const T* row = im.data + r.y * im.stride;
     std::uint8_t* m = blob_mask_.data() + (r.y - wy0) * ww - wx0;
     for (int x = r.x0; x <= r.x1; ++x)
-      if (row[x] >= half) {
+      if (row[x] >= half_px) {
         m[x] = 2;
-        n += 1;
-        sx += x - wx0;
-        sy += r.y - wy0;
+        ++n_px;
+        sx_px += x - wx0;
+        sy_px += r.y - wy0;
       }
   }
+  const double n = static_cast<double>(n_px), sx = static_cast<double>(sx_px), sy = static_cast<double>(sy_px);
   const double r_min = options_.min_radius_px;
   if (n < kPi * r_min * r_min) {
     ++s.rejected_size;
@@ -1030,12 +1051,13 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
   Target w = t;
   for (int iter = 0; iter < 2; ++iter) {
     const Affine aff(w);
+    const RowSpans row_span(aff);
     const double ext = rho_b * w.a + 1;
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
     const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
     // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals; the
-    // window's are kept for the weighted sums (RowSpan's sqrt, division and rounding are most
+    // window's are kept for the weighted sums (RowSpans' sqrt and rounding are most
     // of the time here). An empty window is stored as first > last.
     window_spans_.resize(2 * std::max(0, y1 - y0 + 1));
     int* span = window_spans_.data();
@@ -1044,8 +1066,8 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
       int ob, oe, ib, ie;
       int* s = span + 2 * (y - y0);
       s[0] = 1, s[1] = 0;  // empty
-      if (!aff.RowSpan(y, b2, im.width, &ob, &oe)) continue;  // the window, inside, is empty too
-      if (aff.RowSpan(y, w2, im.width, &ib, &ie))
+      if (!row_span(y, b2, im.width, &ob, &oe)) continue;  // the window, inside, is empty too
+      if (row_span(y, w2, im.width, &ib, &ie))
         s[0] = ib, s[1] = ie;
       else
         ib = oe + 1, ie = oe;
