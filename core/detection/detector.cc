@@ -667,37 +667,43 @@ void Detector::Segment(const ImageView<T>& im) {
     const T* row = im.data + y * im.stride;
     const T* thr = thr_row.data();
     const int cur_begin = static_cast<int>(runs_.size());
-    int run_x0 = -1;  // start of a run still open at the block's start
-    for (int x = 0; x < W; x += 64) {
-      if (run_x0 < 0 && x + 128 <= W &&
-          AllAtMost<128>(row + x, std::min(block_min_[x / 64], block_min_[x / 64 + 1]))) {
-        x += 64;  // two dark blocks in one test
-        continue;
-      }
-      if (run_x0 < 0 && x + 64 <= W && AllAtMost<64>(row + x, block_min_[x / 64])) continue;
-      block_thresholds(x / 64);
-      std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
-      if (run_x0 < 0 && m == 0) continue;
-      // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.
-      for (;;) {
-        if (run_x0 < 0) {
-          if (m == 0) break;
-          const int s = __builtin_ctzll(m);
-          run_x0 = x + s;
-          m |= (std::uint64_t{1} << s) - 1;  // fill below s: the run's end is the first 0 of m
-        }
-        if (m == ~std::uint64_t{0}) break;  // runs on into the next block
-        const int e = __builtin_ctzll(~m);
-        runs_.push_back({y, run_x0, x + e - 1});
-        parent_.push_back(static_cast<int>(parent_.size()));
-        run_x0 = -1;
-        m &= ~std::uint64_t{0} << e;
-      }
-    }
-    if (run_x0 >= 0) {
-      runs_.push_back({y, run_x0, W - 1});
+    // Which blocks have a pixel above their lowest threshold is found 64 blocks at a time without
+    // branches (a branch per block mispredicted at each target); only those blocks are compared
+    // pixel by pixel. A run open at a block's end stops there if the next block is dark.
+    int run_x0 = -1, run_end = 0;  // a run from run_x0 still open at run_end, a block's end
+    const auto close_run = [&](int x1) {
+      runs_.push_back({y, run_x0, x1});
       parent_.push_back(static_cast<int>(parent_.size()));
+      run_x0 = -1;
+    };
+    const int n_blocks = (W + 63) / 64, n_full = W / 64;
+    for (int b0 = 0; b0 < n_blocks; b0 += 64) {
+      const int nb = std::min(64, n_blocks - b0), full = std::min(nb, n_full - b0);
+      std::uint64_t live = full < nb ? std::uint64_t{1} << full : 0;  // a last, partial block
+      for (int i = 0; i < full; ++i)
+        live |= std::uint64_t{!AllAtMost<64>(row + 64 * (b0 + i), block_min_[b0 + i])} << i;
+      for (; live; live &= live - 1) {
+        const int x = 64 * (b0 + __builtin_ctzll(live));
+        if (run_x0 >= 0 && x != run_end) close_run(run_end - 1);
+        block_thresholds(x / 64);
+        std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
+        // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.
+        for (;;) {
+          if (run_x0 < 0) {
+            if (m == 0) break;
+            const int s = __builtin_ctzll(m);
+            run_x0 = x + s;
+            m |= (std::uint64_t{1} << s) - 1;  // fill below s: the run's end is the first 0 of m
+          }
+          if (m == ~std::uint64_t{0}) break;  // runs on into the next block
+          const int e = __builtin_ctzll(~m);
+          close_run(x + e - 1);
+          m &= ~std::uint64_t{0} << e;
+        }
+        run_end = x + 64;
+      }
     }
+    if (run_x0 >= 0) close_run(run_end - 1);
     const int cur_end = static_cast<int>(runs_.size());
     // 8-connected: runs touch if their x ranges overlap after growing one of them by 1.
     int p = prev_begin;
