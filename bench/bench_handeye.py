@@ -16,8 +16,13 @@ resection), at calibration and at test. Reported:
      tool definition (6 points) fitted by SVD, against one station; must be ≥ 1.7× better.
   C. false flags on consistent stations, and detection of a station whose CP2 is off
      0.2 mm or 0.5 mm.
+  D. the error budget of `photopose demo`'s cell (photopose_mocks.cell.sim_cell, 8
+     waypoints, CP1–CP3) for 4, 8 and 16 calibration stations: the hand-eye transform vs
+     its truth, the same from exact camera poses (the tracker's share alone), its predicted
+     σ, the resection's W_from_P per frame vs the truth, and the end pose vs the truth.
+     The resections get true centres with the noise measured on the rendered frames.
 
-Usage: bench/bench_handeye.py [--trials 100] [--rendered 6] [--seed 0] [--report DIR]
+Usage: bench/bench_handeye.py [--trials 100] [--rendered 6] [--seed 0] [--report DIR] [--budget-cells 100]
 """
 
 from __future__ import annotations
@@ -188,6 +193,7 @@ def main() -> int:
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--rendered", type=int, default=6, help="calibrations whose frames are rendered and detected")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--budget-cells", type=int, default=100, help="demo cells per row of the error budget (D)")
     ap.add_argument("--report", metavar="DIR", help="write measured.csv, reference.csv and report.html (evaluate) of the rendered test poses")
     args = ap.parse_args()
     report = [] if args.report else None
@@ -251,9 +257,71 @@ def main() -> int:
           f"({solves} joint solves of {N_CAL})")
     for off, c in zip(BAD_CP2_OFFSETS_MM, caught):
         print(f"  a station whose CP2 is off {off} mm: flagged (and only it) in {c} of {len(results)} calibrations")
+    if args.budget_cells > 0:
+        budget(args.budget_cells, rendering.sigma_px)
     if report:
         write_report(args.report, report)
     return 0 if ok_a and gain >= 1.7 else 1
+
+
+BUDGET_STATIONS = (4, 8, 16)
+BUDGET_WAYPOINTS = 8
+STUDY_DEG = 0.011  # the published study's attitude at 1 m
+TYPICAL_TRACKER_SCALE = 0.5  # Leica AT500/AT960 manuals: "typical results are half of the MPE values"
+
+
+def budget_cell(seed: int, n_stations: int, sigma_px: float, tracker_scale: float = 1.0) -> dict:
+    """One cell of `photopose demo --seed SEED` (its stations, tracker draws and waypoints)
+    with true-centre resections: the attitude errors (deg, angle of R·R_trueᵀ) of each link.
+    tracker_scale multiplies the tracker's σ (1: the demo's)."""
+    from photopose_mocks.cell import sim_cell
+
+    cell = sim_cell(seed, BUDGET_WAYPOINTS, n_stations=n_stations)
+    hs = cell.stations
+    field, camera = hs.scene.field(), photopose.Camera.from_dict(hs.camera)
+    rng_cp, rng_px = np.random.default_rng(seed + 1), np.random.default_rng(20_000 + seed)  # the tracker's draws as write_calibration's
+    stations, floor = [], []
+    for i, W_from_P in enumerate(hs.W_from_P):
+        pts = hs.measured_control(i, rng_cp)
+        pts.xyz = hs.control_in_W(i) + tracker_scale * (pts.xyz - hs.control_in_W(i))
+        pts.sigma = tracker_scale * pts.sigma
+        cf = he.control_frame(pts, "cp.csv")
+        res = resect_true_centres(camera, field, W_from_P, sigma_px, rng_px)
+        if not res.ok:
+            return {}
+        stations.append(he.station_from_resection(f"s{i}", res, cf))
+        floor.append(he.Station(f"s{i}", W_from_P, stations[-1].cov_W_from_P, cf.W_from_M, cf.covariance))
+    sol, flo = he.solve(stations), he.solve(floor)
+    out = {"he": angle_deg(sol.M_from_P, hs.M_from_P), "he_floor": angle_deg(flo.M_from_P, hs.M_from_P),
+           "he_sigma": float(np.degrees(np.sqrt(np.trace(sol.covariance[3:, 3:])))), "res": [], "end": []}
+    for i in range(BUDGET_WAYPOINTS):
+        res = resect_true_centres(camera, field, cell.W_from_P(i), sigma_px, rng_px)
+        if res.ok:
+            out["res"].append(angle_deg(res.pose, cell.W_from_P(i)))
+            out["end"].append(angle_deg(res.pose @ sol.M_from_P.inverse(), cell.actual[i]))
+    return out
+
+
+def budget(n_cells: int, sigma_px: float) -> None:
+    def rms(x):
+        return float(np.sqrt(np.mean(np.square(x))))
+
+    print(f"\nD. error budget of the demo's cell (sim_cell: {BUDGET_WAYPOINTS} waypoints 0.9–1.3 m, CP1-3 180 mm apart, tracker at "
+          f"(500, -1500, 800) mm, 15 µm + 6 µm/m per coordinate; centres {sigma_px:.4f} px): attitude in deg, RMS over "
+          f"{n_cells} cells (seeds 1…) of the angle of R·R_trueᵀ")
+    print(f"  {'stations':>10}{'hand-eye':>10}{'tracker only':>14}{'pred. σ':>9}{'resection':>11}{'end pose':>10}{'end p95':>9}{'cells':>7}{f'> {STUDY_DEG}°':>9}")
+    for n, scale in [(n, 1.0) for n in BUDGET_STATIONS] + [(n, TYPICAL_TRACKER_SCALE) for n in (BUDGET_STATIONS[0], BUDGET_STATIONS[-1])]:
+        cells = [c for c in (budget_cell(seed, n, sigma_px, scale) for seed in range(1, n_cells + 1)) if c]
+        end = [x for c in cells for x in c["end"]]
+        label = f"{n}" if scale == 1.0 else f"{n}, σ×{scale:g}"
+        print(f"  {label:>10}{rms([c['he'] for c in cells]):10.5f}{rms([c['he_floor'] for c in cells]):14.5f}"
+              f"{rms([c['he_sigma'] for c in cells]):9.5f}{rms([x for c in cells for x in c['res']]):11.5f}"
+              f"{rms(end):10.5f}{np.percentile(end, 95):9.5f}{len(cells):>7}"
+              f"{sum(rms(c['end']) > STUDY_DEG for c in cells):>9}")
+    print("  (hand-eye: M_from_P solved vs true; tracker only: solved from exact camera poses and the same tracker points;\n"
+          "   pred. σ: √trace of its rotation covariance; resection: W_from_P per frame vs true; end pose: W_from_M vs true;\n"
+          f"   > {STUDY_DEG}°: cells whose end pose RMS over the waypoints (what the demo prints) is above the published study's;\n"
+          f"   σ×{TYPICAL_TRACKER_SCALE:g}: the tracker at its maker's \"typical\" level, half the MPE the demo uses as 1 σ; not the demo's)")
 
 
 def write_report(directory: str, report: list) -> None:

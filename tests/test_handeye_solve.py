@@ -102,6 +102,23 @@ def test_joint_stations_and_tool_fit_beat_one_station():
     assert med["one"] / med["tool"] > 1.7, med
 
 
+def test_stations_average_down_to_their_bound():
+    """The demo's 16 stations: the attitude error falls as 1/√n and matches the joint
+    covariance (Σ Σᵢ⁻¹)⁻¹, the bound for independent station estimates."""
+    rng = np.random.default_rng(7)
+    err, bound = {4: [], 16: []}, {4: [], 16: []}
+    for _ in range(80):
+        stations = [make_station(f"s{i}", *measure(rng, *p)) for i, p in enumerate(station_poses(rng, 16))]
+        for n in err:
+            r = he.solve(stations[:n])
+            err[n].append(angle_deg(r.M_from_P, M_FROM_P) ** 2)
+            bound[n].append(np.degrees(np.sqrt(np.trace(r.covariance[3:, 3:]))) ** 2)
+    rms = {n: np.sqrt(np.mean(v)) for n, v in err.items()}
+    for n in err:
+        assert 0.85 < rms[n] / np.sqrt(np.mean(bound[n])) < 1.15, (n, rms, np.sqrt(np.mean(bound[n])))
+    assert 1.7 < rms[4] / rms[16] < 2.3, rms
+
+
 def test_consistent_stations_are_rarely_flagged_and_sigma_is_honest():
     rng = np.random.default_rng(5)
     flagged, z = 0, []

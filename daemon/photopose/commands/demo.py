@@ -18,11 +18,17 @@ import numpy as np
 from photopose import Pose
 from photopose.pipeline import correction
 
+# The hand-eye transform's attitude error from CP1–CP3 is √(1/n) of one station's (0.021°
+# RMS with the tracker 2 m away); 16 stations bring it to about 0.005° (bench_handeye.py D).
+STATIONS = 16
+
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="run the whole cell on mocks: robot, camera, PLC and the daemon")
     p.add_argument("--seed", type=int, default=1, help="random seed of the simulation")
     p.add_argument("--waypoints", type=int, default=8, help="robot waypoints to measure (default 8)")
+    p.add_argument("--stations", type=int, default=STATIONS,
+                   help=f"hand-eye calibration stations (default {STATIONS}; docs/handeye.md has the error budget)")
     p.add_argument("--out", default=os.path.join("build", "demo"), metavar="DIR",
                    help="where the cell's files, the poses and report.html go (default build/demo)")
     p.add_argument("--json", action="store_true", help="print one JSON object at the end instead of the tables")
@@ -32,6 +38,10 @@ def register(sub) -> None:
 def _say(args, text: str = "") -> None:
     if not args.json:
         print(text, flush=True)
+
+
+def _rms(values) -> float:
+    return float(np.sqrt(np.mean(np.square(values))))
 
 
 def _fmt6(v) -> str:
@@ -106,21 +116,26 @@ def run(args) -> int:
     from photopose.io import read_pose_json
     from photopose_mocks.cell import sim_cell, write_calibration
 
-    if args.waypoints < 1:
-        raise InputError(None, f"--waypoints must be >= 1, got {args.waypoints}")
+    for name in ("waypoints", "stations"):
+        if getattr(args, name) < 1:
+            raise InputError(None, f"--{name} must be >= 1, got {getattr(args, name)}")
     os.makedirs(args.out, exist_ok=True)
     t_start = time.monotonic()
     _say(args, f"photopose demo: a simulated cell (seed {args.seed}), files in {args.out}/")
     from photopose.daemon import logs
 
     logs.setup("info", file=os.path.abspath(os.path.join(args.out, "daemon.log")))  # the terminal is the table's
-    cell = sim_cell(args.seed, args.waypoints, n_stations=4)
+    cell = sim_cell(args.seed, args.waypoints, n_stations=args.stations)
     paths = write_calibration(cell, os.path.join(args.out, "calibration"), seed=args.seed)
-    he_err = correction(read_pose_json(paths["handeye"]), cell.stations.M_from_P, 0, 0)
+    M_from_P = read_pose_json(paths["handeye"])
+    he_err = correction(M_from_P, cell.stations.M_from_P, 0, 0)
     _say(args, f"hand-eye calibrated from {len(cell.stations.W_from_P)} station(s) with tracker noise: "
                f"M_from_P off the truth by {he_err.distance_mm:.4f} mm, {he_err.angle_deg:.5f} deg")
     result = asyncio.run(_run_cell(args, cell, paths))
     rows = result["rows"]
+    for r in rows:  # the resection's share: the daemon's W_from_P = W_from_M ∘ M_from_P (the file's)
+        if "truth" in r and r["valid"]:
+            r["resection_err_deg"] = correction(Pose.from_opk(*r["pose"]) @ M_from_P, cell.W_from_P(r["waypoint"]), 0, 0).angle_deg
     # The accuracy table: photopose evaluate on the measured and true poses.
     measured = os.path.join(args.out, "measured.csv")
     reference = os.path.join(args.out, "reference.csv")
@@ -144,6 +159,8 @@ def run(args) -> int:
     if valid:
         _say(args, f"position error: median {np.median([r['err_mm'] for r in valid]):.4f} mm, max {max(r['err_mm'] for r in valid):.4f} mm; "
                    f"attitude error: median {np.median([r['err_deg'] for r in valid]):.5f} deg, max {max(r['err_deg'] for r in valid):.5f} deg")
+        _say(args, f"attitude error budget: RMS {_rms([r['err_deg'] for r in valid]):.5f} deg = hand-eye {he_err.angle_deg:.5f} deg (constant) "
+                   f"with the resection's W_from_P, RMS {_rms([r['resection_err_deg'] for r in valid]):.5f} deg per frame")
     _say(args, f"PLC handshake: {plc['answered']} answers to {plc['requested']} requests, missed {plc['missed']}, "
                f"duplicated {plc['duplicated']}, non-atomic {plc['non_atomic']}, stale {plc['stale']}, "
                f"longest heartbeat gap {plc['heartbeat_max_gap_s'] * 1e3:.0f} ms")
@@ -156,6 +173,7 @@ def run(args) -> int:
         from photopose.cli import emit
         from photopose.daemon.service import json_clean
 
-        emit(args, json_clean({"rows": rows, "plc": plc, "daemon": snap, "report": report}), "")
+        emit(args, json_clean({"rows": rows, "plc": plc, "daemon": snap, "report": report,
+                               "handeye_err_mm": he_err.distance_mm, "handeye_err_deg": he_err.angle_deg}), "")
     ok = len(valid) == args.waypoints and not (plc["missed"] or plc["duplicated"] or plc["non_atomic"] or plc["stale"])
     return 0 if ok else 1
