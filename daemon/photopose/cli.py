@@ -52,8 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     except MeasurementError as e:
         print(f"photopose {args.command}: measurement failed: {e}", file=sys.stderr)
         if getattr(args, "json", False):
-            json.dump({"error": str(e)}, sys.stdout)
-            sys.stdout.write("\n")
+            emit(args, {"error": str(e)} if e.json is None else e.json, "")
         return 1
     except KeyboardInterrupt:
         return 130

@@ -25,4 +25,11 @@ class InputError(Exception):
 
 
 class MeasurementError(Exception):
-    """The measurement failed (too few targets, a quality gate). CLI exit status 1."""
+    """The measurement failed (too few targets, a quality gate). CLI exit status 1.
+
+    `json` is the object `--json` prints on stdout (SPEC.md §5: one JSON object even on
+    failure), e.g. a refused pose with its PLC error code; without it `{"error": message}`."""
+
+    def __init__(self, message: str, json: dict | None = None):
+        self.json = json
+        super().__init__(message)

@@ -45,14 +45,8 @@ def run(args) -> int:
     cov_he = _hand_eye_covariance(args.handeye)
     image = read_image(args.image)
     r = measure_end_pose(image, camera, field, M_from_P, bits=args.bits, max_rms_px=args.max_rms_px, min_targets=args.min_targets)
-    if not r.ok:
-        if args.json:  # the PLC's error code is part of the answer, not only of the message
-            import sys
-
-            print(f"photopose pose: measurement failed: {args.image}: {r.reason} (error code {r.error_code})", file=sys.stderr)
-            emit(args, r.to_json(), "")
-            return 1
-        raise MeasurementError(f"{args.image}: {r.reason} (error code {r.error_code})")
+    if not r.ok:  # with --json the PLC's error code is part of the answer, not only of the message
+        raise MeasurementError(f"{args.image}: {r.reason} (error code {r.error_code})", json=r.to_json())
     data = r.to_json()
     lines = [f"{args.image}: W_from_M from {r.n_points} points, image RMS {r.rms_px:.3f} px",
              "  x, y, z = ({:.4f}, {:.4f}, {:.4f}) mm   omega, phi, kappa = ({:.6f}, {:.6f}, {:.6f}) deg".format(*r.W_from_M.opk()),
