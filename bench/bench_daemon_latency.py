@@ -52,8 +52,7 @@ async def _serve(tmp: str, paths: dict, frames_glob: str, cell, n_requests: int,
         stop = asyncio.Event()
         task = asyncio.create_task(daemon.run(stop))
         try:
-            while not plc.result().ready:
-                await asyncio.sleep(0.01)
+            await plc.wait_ready(daemon=task)
             for i in range(n_requests):
                 t_next = time.monotonic() + interval_s
                 rid = plc.request(cell.commanded[i % len(cell.commanded)].opk())

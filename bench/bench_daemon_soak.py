@@ -52,8 +52,7 @@ async def soak(tmp, paths, frames_glob, cell, minutes: float, rate_hz: float) ->
         task = asyncio.create_task(daemon.run(stop))
         memory, refused, late, totals = [], 0, 0, None
         try:
-            while not plc.result().ready:
-                await asyncio.sleep(0.01)
+            await plc.wait_ready(daemon=task)
             t_start = time.monotonic()
             period = 1.0 / rate_hz
             next_t, next_mem, i = t_start, t_start, 0

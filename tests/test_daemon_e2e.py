@@ -92,7 +92,7 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
             stop = asyncio.Event()
             task = asyncio.create_task(daemon.run(stop))
             try:
-                await until(lambda: plc.result().ready, timeout=20)
+                await plc.wait_ready(20)
                 for i in range(len(c.commanded)):
                     source.set_pose(c.W_from_P(i))
                     rid = plc.request(c.commanded[i].opk())
@@ -143,7 +143,7 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
                 r = (await plc.wait_answer(rid, timeout_s=30)).result
                 assert r.error_code == ErrorCode.CAMERA and r.fault and not r.ready and not r.valid
                 source.gone = False
-                await until(lambda: plc.result().ready, timeout=10)
+                await plc.wait_ready(10)
                 assert plc.result().error_code == ErrorCode.CAMERA, "latched until a reset or a good answer"
                 rid = plc.request(c.commanded[0].opk())
                 r = (await plc.wait_answer(rid, timeout_s=60)).result
@@ -178,7 +178,7 @@ def test_run_command_sigterm_and_bad_config(cell, tmp_path, arun):
             proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "photopose", "run", "--config", str(good),
                                                         stderr=asyncio.subprocess.PIPE)
             try:
-                await until(lambda: plc.result().ready, timeout=30)
+                await plc.wait_ready(30)
                 a = await plc.wait_answer(plc.request(c.commanded[0].opk()), timeout_s=30)
                 assert a.result.valid
                 proc.send_signal(signal.SIGTERM)
@@ -243,7 +243,7 @@ def test_cell_from_the_config_alone_in_server_mode(cell, tmp_path, arun):
         try:
             await until(lambda: daemon.plc_up, timeout=20)
             await plc.start()
-            await until(lambda: plc.result().ready, timeout=20)
+            await plc.wait_ready(20)
             for i in range(2):
                 r = (await plc.wait_answer(plc.request(c.commanded[i].opk()), timeout_s=60)).result
                 assert r.valid and r.error_code == 0, daemon.last

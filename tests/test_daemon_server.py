@@ -39,7 +39,7 @@ async def serve(body, measurer=None, regmap=RegisterMap(10, 200, "CDAB")):
         plc = MockPlcClient("127.0.0.1", link.port, word_order=regmap.word_order, command_base=regmap.command_base,
                             result_base=regmap.result_base)
         await plc.start()
-        await until(lambda: plc.result().ready)
+        await plc.wait_ready(3.0)
         await body(d, plc, link)
     finally:
         if plc is not None:
@@ -139,7 +139,7 @@ def test_server_mode_port_taken_then_free(arun, caplog):
             blocker.close()
             await until(lambda: d.plc_up, timeout=5)
             async with MockPlcClient("127.0.0.1", port) as plc:
-                await until(lambda: plc.result().ready)
+                await plc.wait_ready(3.0)
                 assert (await plc.wait_answer(plc.request(POSE), timeout_s=3)).result.valid
         finally:
             blocker.close()

@@ -29,7 +29,7 @@ async def with_daemon(plc, body, measurer=None, regmap=None):
     stop = asyncio.Event()
     task = asyncio.create_task(d.run(stop))
     try:
-        await until(lambda: plc.result().ready)
+        await plc.wait_ready(3.0)
         await body(d)
     finally:
         stop.set()

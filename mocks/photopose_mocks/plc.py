@@ -166,6 +166,17 @@ class _PlcSide:
     def result(self) -> Result:
         raise NotImplementedError
 
+    async def wait_ready(self, timeout_s: float = 30.0, *, daemon: asyncio.Task | None = None) -> None:
+        """Returns once the daemon has set ready; TimeoutError if it does not within `timeout_s`,
+        RuntimeError if the `daemon` task ends first (awaiting it then gives its reason)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.result().ready:
+            if daemon is not None and daemon.done():
+                raise RuntimeError("mock PLC: the daemon ended before it set ready")
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"mock PLC: the daemon did not set ready within {timeout_s} s")
+            await asyncio.sleep(0.01)
+
     @property
     def answers(self) -> list[Answer]:
         return list(self._state.answers)

@@ -40,7 +40,6 @@ def _fmt6(v) -> str:
 
 async def _run_cell(args, cell, paths) -> dict:
     from photopose.daemon import app, config
-    from photopose.daemon.service import HEARTBEAT_S
     from photopose.drivers.camera import open_source
     from photopose_mocks.cell import cell_toml
     from photopose_mocks.plc import MockPlc
@@ -57,11 +56,7 @@ async def _run_cell(args, cell, paths) -> dict:
         stop = asyncio.Event()
         task = asyncio.create_task(daemon.run(stop))
         try:
-            t0 = time.monotonic()
-            while not plc.result().ready:
-                if time.monotonic() - t0 > 30 or task.done():
-                    raise RuntimeError("the daemon did not become ready")
-                await asyncio.sleep(HEARTBEAT_S)
+            await plc.wait_ready(30, daemon=task)
             _say(args, f"daemon ready (status page http://127.0.0.1:{daemon.status_port}/), mock PLC on 127.0.0.1:{plc.port}\n")
             _say(args, f"{'':>7} {'id':>3} {'status':<22}" + "".join(f"{h:>9}" for h in ("x", "y", "z", "ω", "φ", "κ"))
                  + f"  {'|err| mm':>8} {'err deg':>8} {'|corr| mm':>9} {'RMS px':>6} {'pts':>4} {'ms':>6}")
