@@ -148,7 +148,7 @@ def test_grab_cli_bad_input(tmp_path):
     r = run_cli("grab", "--driver", "files", "--address", str(tmp_path / "*.png"))
     assert r.returncode == 2 and "no PNG or TIFF files match" in r.stderr
     r = run_cli("grab", "--driver", "files", "--address", "x", "--exposure-us", "100")
-    assert r.returncode == 2 and "--driver aravis only" in r.stderr
+    assert r.returncode == 2 and "(--exposure-us) apply to --driver aravis only" in r.stderr
     r = run_cli("grab", "--driver", "aravis", "--address", "not-an-ip")
     assert r.returncode == 2 and "IPv4 address" in r.stderr
     r = run_cli("grab", "--driver", "files", "--address", "x", "--count", "0")

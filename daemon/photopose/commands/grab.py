@@ -38,15 +38,17 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
+# Settings of the aravis source given by an option of the same name (--exposure-us: exposure_us).
+_CAMERA_ONLY = ("serial", "discovery_addresses", "discovery_interface", "exposure_us", "gain", "pixel_format", "trigger",
+                "packet_size", "roi")
+
+
 def _settings(args) -> dict:
     if args.driver == "files":
         return {"glob": args.address}
     if args.driver == "mock":
         return _mock_settings(args.address)
-    s = {"address": args.address, "serial": args.serial, "discovery_addresses": args.discovery_addresses,
-         "discovery_interface": args.discovery_interface, "exposure_us": args.exposure_us, "gain": args.gain, "pixel_format": args.pixel_format,
-         "trigger": args.trigger, "packet_size": args.packet_size, "roi": args.roi}
-    return {k: v for k, v in s.items() if v is not None}
+    return {"address": args.address, **{name: getattr(args, name) for name in _CAMERA_ONLY}}  # None: the default
 
 
 def _mock_settings(address: str) -> dict:
@@ -72,9 +74,9 @@ def run(args) -> int:
         raise InputError(None, f"--count must be at least 1, got {args.count}")
     if args.timeout_s <= 0:
         raise InputError(None, f"--timeout-s must be > 0, got {args.timeout_s}")
-    camera_only = (args.serial, args.discovery_addresses, args.discovery_interface, args.exposure_us, args.gain, args.pixel_format, args.trigger, args.packet_size, args.roi)
-    if args.driver != "aravis" and any(v is not None for v in camera_only):
-        raise InputError(None, f"camera settings (--serial, --exposure-us, --gain, ...) apply to --driver aravis only, not {args.driver}")
+    given = ["--" + name.replace("_", "-") for name in _CAMERA_ONLY if getattr(args, name) is not None]
+    if args.driver != "aravis" and given:
+        raise InputError(None, f"camera settings ({', '.join(given)}) apply to --driver aravis only, not {args.driver}")
     if args.address is None and not (args.driver == "aravis" and args.serial):
         raise InputError(None, "--address is required" + (" (or --serial with a discovery scope)" if args.driver == "aravis" else ""))
     where = args.address or f"serial {args.serial}"
