@@ -187,9 +187,10 @@ class Daemon:
     def _status_regs(self, header: Header) -> list[int]:
         return self.s.regmap.encode_header(header)[:STATUS_LEN]  # +3, the heartbeat, is its thread's
 
-    async def _sync(self) -> bool:
-        """Writes waiting values, then status, acknowledged id and error in one write. False
-        if the link is down (the poll loop reconnects and syncs again)."""
+    async def _sync(self, gone: bool = False) -> bool:
+        """Writes waiting values, then status, acknowledged id and error in one write; `gone`
+        (the daemon stopping) without READY and BUSY. False if the link is down (the poll loop
+        reconnects and syncs again)."""
         if not self.plc_up:
             return False
         async with self._lock:
@@ -197,7 +198,10 @@ class Daemon:
                 if self._pending_values is not None:
                     await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
                     self._pending_values = None
-                await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(self._header()))
+                h = self._header()
+                if gone:
+                    h = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
+                await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(h))
                 return True
             except _PLC_ERRORS as e:
                 self._plc_lost(e)
@@ -264,16 +268,11 @@ class Daemon:
 
     async def _shutdown(self) -> None:
         self._heartbeat.stop()  # before the last status write: a stopped daemon does not beat
-        if self.plc_up:
-            try:  # tell the PLC we are gone: no READY, heartbeat stops
-                async with asyncio.timeout(4.0):
-                    if self._pending_values is not None:
-                        await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
-                    h = self._header()
-                    header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
-                    await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(header))
-            except (TimeoutError, *_PLC_ERRORS):
-                pass
+        try:  # tell the PLC we are gone: no READY, heartbeat stops
+            async with asyncio.timeout(4.0):
+                await self._sync(gone=True)
+        except TimeoutError:
+            pass
         loop = asyncio.get_running_loop()
         for ex, fn in ((self._plc_exec, self.plc.close), (self._cam_exec, self.source.close)):
             try:
