@@ -20,6 +20,7 @@ import numpy as np
 import photopose
 from photopose.imageio import read_image
 from photopose.io import read_field
+from photopose.pipeline import correction
 from photopose_mocks import render, scenes
 
 SAMPLES = Path(__file__).resolve().parents[1].parent / "shared" / "samples"
@@ -162,9 +163,8 @@ def samples_vs_solvepnp():
             if pose is None:
                 print(f"{fr['image']:>6} {name:<28} {len(ids):4d} {'refused':>9}")
                 continue
-            dt = np.linalg.norm(pose.t - true_pose.t)
-            dang = np.degrees(np.arccos(np.clip((np.trace(pose.R.T @ true_pose.R) - 1) / 2, -1, 1)))
-            print(f"{fr['image'][:6]:>6} {name:<28} {len(ids):4d} {dt:9.5f} {dang:11.6f}")
+            err = correction(pose, true_pose, 0, 0)
+            print(f"{fr['image'][:6]:>6} {name:<28} {len(ids):4d} {err.distance_mm:9.5f} {err.angle_deg:11.6f}")
     print()
 
 
