@@ -3,7 +3,9 @@
 #include <pybind11/numpy.h>
 #include <pybind11/stl.h>
 
+#include <array>
 #include <cmath>
+#include <optional>
 
 #include "aravis/camera.h"
 #include "registry.h"
@@ -46,7 +48,26 @@ py::object Image(const Frame& f) {
   return py::array_t<uint8_t>({f.height, f.width}, static_cast<uint8_t*>(data), owner);
 }
 
+// NaN in Options means "keep the camera's value"; Python says None.
 double OptionalNumber(const py::object& value) { return value.is_none() ? NAN : value.cast<double>(); }
+py::object OptionalNumber(double value) { return std::isnan(value) ? py::none() : py::cast(value); }
+
+// Options' defaults by setting name: the defaults of photopose.drivers.aravis.AravisSource.
+py::dict DefaultsDict() {
+  const Options o;
+  py::dict d;
+  d["address"] = o.address, d["serial"] = o.serial, d["discovery_addresses"] = o.discovery_addresses;
+  d["discovery_interface"] = o.discovery_interface, d["discovery_timeout_s"] = o.discovery_timeout_s;
+  d["interface_address"] = o.interface_address, d["pixel_format"] = o.pixel_format;
+  d["exposure_us"] = OptionalNumber(o.exposure_us), d["gain"] = OptionalNumber(o.gain);
+  d["frame_rate_hz"] = OptionalNumber(o.frame_rate_hz);
+  d["roi"] = o.roi.IsSet() ? py::cast(std::array<int, 4>{o.roi.x, o.roi.y, o.roi.width, o.roi.height}) : py::none();
+  d["packet_size"] = o.packet_size, d["trigger"] = ToString(o.trigger), d["trigger_line"] = o.trigger_line;
+  d["trigger_edge"] = ToString(o.trigger_edge), d["n_buffers"] = o.n_buffers;
+  d["reconnect_min_s"] = o.reconnect_min_s, d["reconnect_max_s"] = o.reconnect_max_s;
+  d["link_timeout_s"] = o.link_timeout_s, d["heartbeat_timeout_ms"] = o.heartbeat_timeout_ms;
+  return d;
+}
 
 }  // namespace
 
@@ -61,12 +82,15 @@ PHOTOPOSE_BINDING(aravis, 60) {
       .def_readonly("handed_ns", &Frame::handed_ns)
       .def_property_readonly("image", &Image, "uint8/uint16 array viewing the buffer (no copy), or None");
 
-  py::class_<Camera>(m, "AravisCamera", "GigE Vision camera opened by IP address, or by serial number in an explicit discovery scope.")
+  // Every setting is required here: AravisSource passes them all, its defaults being `defaults`.
+  py::class_<Camera> camera(m, "AravisCamera", "GigE Vision camera opened by IP address, or by serial number in an explicit discovery scope.");
+  camera.attr("defaults") = DefaultsDict();
+  camera
       .def(py::init([](const std::string& address, const std::string& serial,
                        const std::vector<std::string>& discovery_addresses, const std::string& discovery_interface,
                        double discovery_timeout_s, const std::string& interface_address,
                        const std::string& pixel_format, const py::object& exposure_us, const py::object& gain,
-                       const py::object& frame_rate_hz, const std::vector<int>& roi, int packet_size,
+                       const py::object& frame_rate_hz, const std::optional<std::array<int, 4>>& roi, int packet_size,
                        const std::string& trigger, const std::string& trigger_line, const std::string& trigger_edge,
                        int n_buffers, double reconnect_min_s, double reconnect_max_s, double link_timeout_s,
                        int heartbeat_timeout_ms) {
@@ -78,24 +102,19 @@ PHOTOPOSE_BINDING(aravis, 60) {
              o.pixel_format = pixel_format;
              o.exposure_us = OptionalNumber(exposure_us), o.gain = OptionalNumber(gain);
              o.frame_rate_hz = OptionalNumber(frame_rate_hz);
-             if (!roi.empty()) {
-               if (roi.size() != 4) throw std::invalid_argument("roi must be [x, y, width, height]");
-               o.roi = {roi[0], roi[1], roi[2], roi[3]};
-             }
+             if (roi) o.roi = {(*roi)[0], (*roi)[1], (*roi)[2], (*roi)[3]};
              o.packet_size = packet_size;
              o.trigger = ParseTriggerMode(trigger), o.trigger_line = trigger_line;
              o.trigger_edge = ParseTriggerEdge(trigger_edge);
              o.n_buffers = n_buffers, o.reconnect_min_s = reconnect_min_s, o.reconnect_max_s = reconnect_max_s;
              return std::make_unique<Camera>(o);
            }),
-           py::kw_only(), py::arg("address") = "", py::arg("serial") = "",
-           py::arg("discovery_addresses") = std::vector<std::string>{}, py::arg("discovery_interface") = "",
-           py::arg("discovery_timeout_s") = 1.0, py::arg("interface_address") = "",
-           py::arg("pixel_format") = "Mono8", py::arg("exposure_us") = py::none(), py::arg("gain") = py::none(),
-           py::arg("frame_rate_hz") = py::none(), py::arg("roi") = std::vector<int>{}, py::arg("packet_size") = 0,
-           py::arg("trigger") = "software", py::arg("trigger_line") = "Line0", py::arg("trigger_edge") = "rising",
-           py::arg("n_buffers") = 8, py::arg("reconnect_min_s") = 0.2, py::arg("reconnect_max_s") = 5.0,
-           py::arg("link_timeout_s") = 0.3, py::arg("heartbeat_timeout_ms") = 0)
+           py::kw_only(), py::arg("address"), py::arg("serial"), py::arg("discovery_addresses"),
+           py::arg("discovery_interface"), py::arg("discovery_timeout_s"), py::arg("interface_address"),
+           py::arg("pixel_format"), py::arg("exposure_us").none(true), py::arg("gain").none(true),
+           py::arg("frame_rate_hz").none(true), py::arg("roi").none(true), py::arg("packet_size"), py::arg("trigger"),
+           py::arg("trigger_line"), py::arg("trigger_edge"), py::arg("n_buffers"), py::arg("reconnect_min_s"),
+           py::arg("reconnect_max_s"), py::arg("link_timeout_s"), py::arg("heartbeat_timeout_ms"))
       .def("open", &Camera::Open, py::call_guard<py::gil_scoped_release>())
       .def("close", &Camera::Close, py::call_guard<py::gil_scoped_release>())
       .def("grab", &Camera::Grab, py::arg("timeout_s"), py::call_guard<py::gil_scoped_release>(),

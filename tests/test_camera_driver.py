@@ -106,6 +106,16 @@ def test_settings_are_validated(kind, settings, message):
         open_source(kind, **settings)
 
 
+def test_aravis_defaults_are_the_cpp_drivers():
+    """One source of the aravis settings' defaults: the C++ Options, as the binding exposes them."""
+    from photopose import _core
+    from photopose.drivers.aravis import AravisSource
+
+    defaults = _core.AravisCamera.defaults
+    assert {name: default for name, (_, default) in AravisSource.SETTINGS.items()} == defaults
+    assert open_source("aravis", address="127.0.0.1").settings == {**defaults, "address": "127.0.0.1"}
+
+
 def test_aravis_source_not_open_is_an_error_not_a_frame():
     src = open_source("aravis", address="127.0.0.1")
     with pytest.raises(CameraError, match="not open"):

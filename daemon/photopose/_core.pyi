@@ -1,6 +1,6 @@
 """Type stubs of the C++ core (photopose._core). Angles in degrees, lengths in mm."""
 
-from typing import Optional, overload
+from typing import Any, ClassVar, Optional, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -311,12 +311,12 @@ class AravisFrame:
     def image(self) -> Optional[np.ndarray]: ...  # views the pool buffer, no copy
 
 class AravisCamera:
-    def __init__(self, *, address: str = "", serial: str = "", discovery_addresses: list[str] = ...,
-                 discovery_interface: str = "", discovery_timeout_s: float = 1.0, interface_address: str = "", pixel_format: str = "Mono8",
-                 exposure_us: Optional[float] = None, gain: Optional[float] = None, frame_rate_hz: Optional[float] = None,
-                 roi: list[int] = ..., packet_size: int = 0, trigger: str = "software", trigger_line: str = "Line0",
-                 trigger_edge: str = "rising", n_buffers: int = 8, reconnect_min_s: float = 0.2,
-                 reconnect_max_s: float = 5.0, link_timeout_s: float = 0.3, heartbeat_timeout_ms: int = 0) -> None: ...
+    defaults: ClassVar[dict[str, Any]]  # every setting's default (Options in drivers/aravis/options.h)
+    def __init__(self, *, address: str, serial: str, discovery_addresses: list[str], discovery_interface: str,
+                 discovery_timeout_s: float, interface_address: str, pixel_format: str, exposure_us: Optional[float],
+                 gain: Optional[float], frame_rate_hz: Optional[float], roi: Optional[list[int]], packet_size: int,
+                 trigger: str, trigger_line: str, trigger_edge: str, n_buffers: int, reconnect_min_s: float,
+                 reconnect_max_s: float, link_timeout_s: float, heartbeat_timeout_ms: int) -> None: ...
     def open(self) -> None: ...
     def close(self) -> None: ...
     def grab(self, timeout_s: float) -> AravisFrame: ...

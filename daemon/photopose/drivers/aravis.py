@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from photopose.drivers.camera import _REQUIRED, CameraError, Frame, FrameSource, _positive
+from photopose import _core
+from photopose.drivers.camera import CameraError, Frame, FrameSource, _positive
 
 
 def _addresses(kind: str, name: str, value: Any) -> list[str]:
@@ -36,44 +37,42 @@ def _roi(kind: str, name: str, value: Any) -> list[int]:
 
 class AravisSource(FrameSource):
     kind = "aravis"
-    SETTINGS = {
-        "address": (str, ""),  # the camera's IPv4 address; or give serial and a discovery scope
-        "serial": (str, ""),  # with address: the camera must report it; without: found by discovery
-        "discovery_addresses": (_addresses, None),  # unicast discovery to these addresses
-        "discovery_interface": (str, ""),  # local IPv4 address: one broadcast out of that interface
-        "discovery_timeout_s": (_positive, 1.0),
-        "interface_address": (str, ""),  # local address facing the camera; "" = routed
-        "pixel_format": (("Mono8", "Mono12", "Mono16"), "Mono8"),
-        "exposure_us": (_positive, None),
-        "gain": (float, None),
-        "frame_rate_hz": (_positive, None),  # free run only
-        "roi": (_roi, None),  # x, y, width, height
-        "packet_size": (int, 0),  # GVSP packet bytes; 0 keeps the camera's
-        "trigger": (("software", "free_run", "line"), "software"),
-        "trigger_line": (str, "Line0"),
-        "trigger_edge": (("rising", "falling"), "rising"),
-        "n_buffers": (int, 8),
-        "reconnect_min_s": (_positive, 0.2),
-        "reconnect_max_s": (_positive, 5.0),
-        "link_timeout_s": (_positive, 0.3),  # unacknowledged trigger -> probe -> lost
-        "heartbeat_timeout_ms": (int, 0),  # written to the camera; 0 keeps the camera's
-    }
+    # The defaults are the C++ driver's (Options in drivers/aravis/options.h), which also checks
+    # the values' ranges; here only their types.
+    SETTINGS = {name: (check, _core.AravisCamera.defaults[name]) for name, check in {
+        "address": str,  # the camera's IPv4 address; or give serial and a discovery scope
+        "serial": str,  # with address: the camera must report it; without: found by discovery
+        "discovery_addresses": _addresses,  # unicast discovery to these addresses
+        "discovery_interface": str,  # local IPv4 address: one broadcast out of that interface
+        "discovery_timeout_s": _positive,
+        "interface_address": str,  # local address facing the camera; "" = routed
+        "pixel_format": ("Mono8", "Mono12", "Mono16"),
+        "exposure_us": _positive,  # None keeps the camera's
+        "gain": float,
+        "frame_rate_hz": _positive,  # free run only
+        "roi": _roi,  # x, y, width, height
+        "packet_size": int,  # GVSP packet bytes; 0 keeps the camera's
+        "trigger": ("software", "free_run", "line"),
+        "trigger_line": str,
+        "trigger_edge": ("rising", "falling"),
+        "n_buffers": int,
+        "reconnect_min_s": _positive,
+        "reconnect_max_s": _positive,
+        "link_timeout_s": _positive,  # unacknowledged trigger -> probe -> lost
+        "heartbeat_timeout_ms": int,  # written to the camera; 0 keeps the camera's
+    }.items()}
 
     def __init__(self, **settings: Any):
         super().__init__(**settings)
-        from photopose import _core
-
         if not self.settings["address"] and not self.settings["serial"]:
             raise ValueError(f"{self.kind} source: setting 'address' is required (or 'serial' with discovery_addresses or discovery_interface)")
 
-        s = {k: v for k, v in self.settings.items() if v is not None}
-        self._link_error = _core.AravisLinkError
-        self._camera = _core.AravisCamera(**s)  # checks the settings (ValueError)
+        self._camera = _core.AravisCamera(**self.settings)  # checks the settings (ValueError)
 
     def open(self) -> None:
         try:
             self._camera.open()
-        except self._link_error as e:
+        except _core.AravisLinkError as e:
             raise CameraError(str(e)) from None
 
     def close(self) -> None:
@@ -82,7 +81,7 @@ class AravisSource(FrameSource):
     def grab(self, timeout_s: float = 1.0) -> Frame:
         try:
             f = self._camera.grab(timeout_s)
-        except self._link_error as e:
+        except _core.AravisLinkError as e:
             raise CameraError(str(e)) from None
         info = {"device_timestamp_ns": f.device_timestamp_ns, "handed_ns": f.handed_ns}
         return Frame(f.image, f.frame_id, f.timestamp_ns, f.status, info)
@@ -94,6 +93,6 @@ class AravisSource(FrameSource):
         """The camera's identity and settings as read back (raises CameraError if not connected)."""
         try:
             info = self._camera.info()
-        except self._link_error as e:
+        except _core.AravisLinkError as e:
             raise CameraError(str(e)) from None
         return {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in info.items()}  # features it lacks
