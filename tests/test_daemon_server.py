@@ -149,3 +149,112 @@ def test_server_mode_port_taken_then_free(arun, caplog):
     with caplog.at_level(logging.WARNING, logger="photopose.daemon"):
         arun(main())
     assert any("PLC connect failed" in r.getMessage() and r.levelno == logging.WARNING for r in caplog.records)
+
+
+def test_server_mode_restart_starts_empty_and_the_plc_can_tell(arun):
+    """A restarted daemon's server starts from zero: what the PLC wrote into the old one is
+    gone with it. The PLC can tell: its connection drops, and the fresh server shows
+    acknowledged id 0 (never a request id) and an empty command block; a request written
+    again, even with an id answered before the restart, is answered."""
+    from photopose.drivers.modbus import ModbusClient
+
+    regmap = RegisterMap(0, 100, "ABCD")
+
+    async def one_daemon(port, body):
+        link = ServedRegisters("127.0.0.1", port, 0, 100)
+        d = Daemon(Settings(regmap, poll_s=0.005, reconnect_max_s=0.2), link, fakes.FakeSource([fakes.blank()]), FakeMeasurer())
+        stop = asyncio.Event()
+        task = asyncio.create_task(d.run(stop))
+        try:
+            await until(lambda: d.plc_up)
+            await body(link)
+        finally:
+            stop.set()
+            await task
+
+    def command_block(port):
+        client = ModbusClient("127.0.0.1", port=port)
+        client.connect()
+        try:
+            return client.read_holding(0, 14)
+        finally:
+            client.close()
+
+    async def main():
+        plc = MockPlcClient("127.0.0.1", 0, auto_idle=False)  # the request stays in the command block
+
+        async def first(link):
+            plc.port = link.port
+            await plc.start()
+            await plc.wait_ready(3.0)
+            assert (await plc.wait_answer(plc.request(POSE, request_id=7), timeout_s=3)).result.valid
+            assert command_block(link.port)[:2] == [1, 7]
+            errors.append(plc.poll_errors)
+
+        async def second(link):
+            await until(lambda: plc.result().ack_id == 0, timeout=5)  # the PLC's poll reconnected
+            await plc.wait_ready(3.0)
+            assert command_block(link.port) == [0] * 14, "what the PLC wrote into the old server is gone"
+            plc.clear()
+            r = (await plc.wait_answer(plc.request(POSE + 2, request_id=7), timeout_s=3)).result
+            assert r.valid and r.ack_id == 7
+            np.testing.assert_allclose(r.pose, POSE + 2.001, atol=1e-3)
+
+        errors = []
+        try:
+            await one_daemon(0, first)
+            await one_daemon(plc.port, second)
+            assert plc.poll_errors > errors[0], "the PLC saw the connection drop"
+        finally:
+            await plc.stop()
+
+    arun(main(), timeout=30)
+
+
+def test_server_mode_bad_config_is_served_as_error_5(tmp_path, arun):
+    """`photopose run` in server mode with `[plc]` valid but other sections bad: the PLC finds
+    the server and reads fault + error 5 without ready, a request is answered with 5 at once,
+    the heartbeat runs; SIGTERM ends it with exit status 2 and every problem listed."""
+    import signal
+    import subprocess
+
+    from test_daemon_e2e import free_port
+
+    port = free_port()
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text(f'[camera]\ndriver = "usb"\n[calibration]\ncamera = "cam.json"\nfield = "field.csv"\nhandeye = "he.json"\n'
+                   f'[plc]\nmode = "server"\nport = {port}\nword_order = "CDAB"\ncommand_base = 10\nresult_base = 200\npoll_ms = 5\n')
+
+    async def main():
+        proc = await asyncio.create_subprocess_exec(sys.executable, "-m", "photopose", "run", "--config", str(cfg),
+                                                    stderr=subprocess.PIPE)
+        plc = MockPlcClient("127.0.0.1", port, word_order="CDAB", command_base=10, result_base=200)
+        try:
+            async with asyncio.timeout(30):
+                while True:
+                    try:
+                        await plc.start()
+                        break
+                    except ConnectionError:
+                        assert proc.returncode is None, "the daemon exited instead of serving the fault"
+                        await asyncio.sleep(0.1)
+            await until(lambda: plc.result().error_code == ErrorCode.CONFIGURATION, timeout=5)
+            r = plc.result()
+            assert r.fault and not r.ready and not r.valid
+            a = (await plc.wait_answer(plc.request(POSE), timeout_s=3)).result
+            assert a.error_code == ErrorCode.CONFIGURATION and a.fault and not a.valid and all(math.isnan(v) for v in a.pose)
+            beat = plc.result().heartbeat
+            await until(lambda: plc.result().heartbeat != beat)
+            proc.send_signal(signal.SIGTERM)
+            _, err = await asyncio.wait_for(proc.communicate(), 20)
+        finally:
+            await plc.stop()
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
+        return proc.returncode, err.decode()
+
+    code, err = arun(main(), timeout=60)
+    assert code == 2, err
+    assert "configuration error(s)" in err and "camera.driver = 'usb'" in err and "calibration.camera" in err
+    assert "serving fault and error 5" in err

@@ -1,10 +1,14 @@
 """`photopose run --config cell.toml`: the daemon on the cell PC (docs/daemon.md,
 docs/plc-interface.md). Exit 0 after SIGTERM/SIGINT, 2 for a bad configuration (every
-problem listed; the PLC is told error 5 when its own settings are valid)."""
+problem listed; the PLC is told error 5 when its own settings are valid: in server mode the
+daemon serves that fault until stopped, then exits 2)."""
 
 from __future__ import annotations
 
 import asyncio
+import logging
+
+log = logging.getLogger("photopose.daemon")
 
 
 def register(sub) -> None:
@@ -22,8 +26,12 @@ def run(args) -> int:
         cfg = config.load(args.config)
     except ConfigError as e:
         logs.setup()
-        if not args.check:
-            app.report_config_fault(e, e.sections.get("plc"))
+        fault = None if args.check else app.build_config_fault(e)
+        if fault is not None:
+            log.error("%s; serving fault and error 5 to the PLC until stopped", e, extra={"event": "config_error"})
+            asyncio.run(app.serve(fault))
+        elif not args.check:
+            app.report_config_fault(e)
         raise
     if args.check:
         print(f"{args.config}: configuration and calibration files are valid")

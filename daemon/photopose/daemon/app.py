@@ -59,11 +59,19 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
                   diagnostics, status_addr, tracker)
 
 
-def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
-    """Tells the PLC (when its own settings are valid) that the configuration is bad:
-    status fault, error 5, no ready. Best effort, one attempt. Not in server mode: there the
-    PLC finds no server listening."""
-    if text_plc is None or text_plc.get("mode") != "client" or any(key.startswith("plc.") for key, _, _ in error.errors):
+def _valid_plc(error: ConfigError, mode: str) -> dict | None:
+    """The `[plc]` section of a bad config when it is valid and in `mode`, else None."""
+    plc = error.sections.get("plc")
+    if plc is None or plc.get("mode") != mode or any(key.startswith("plc.") for key, _, _ in error.errors):
+        return None
+    return plc
+
+
+def report_config_fault(error: ConfigError) -> bool:
+    """Client mode, `[plc]` valid: tells the PLC that the configuration is bad (status fault,
+    error 5, no ready). Best effort, one attempt. Server mode: see build_config_fault."""
+    text_plc = _valid_plc(error, "client")
+    if text_plc is None:
         return False
     from photopose.drivers.modbus import ModbusClient, ModbusError
 
@@ -80,6 +88,20 @@ def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
     except (ModbusError, OSError, ValueError) as e:
         log.warning("could not report the configuration fault to the PLC: %s", e)
         return False
+
+
+def build_config_fault(error: ConfigError) -> Daemon | None:
+    """Server mode, `[plc]` valid, another section bad: a daemon serving the register map only
+    to say so (fault, error 5, every request answered with 5 and the reason logged), since a
+    PLC finding no server could not read why. None otherwise."""
+    p = _valid_plc(error, "server")
+    if p is None:
+        return None
+    from photopose.daemon.served import ServedRegisters
+
+    link = ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+    settings = Settings(RegisterMap(p["command_base"], p["result_base"], p["word_order"]), p["poll_ms"] / 1e3)
+    return Daemon(settings, link, source=None, measurer=None, config_error=str(error))
 
 
 async def serve(daemon: Daemon) -> None:

@@ -115,8 +115,11 @@ class Daemon:
     measure(image, commanded, prior) -> Outcome; `diagnostics` (optional) has save(frame, outcome, info)."""
 
     def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None,
-                 tracker=None):
+                 tracker=None, config_error: str = ""):
         self.s = settings
+        # A bad configuration (apart from [plc]): the daemon only tells the PLC, fault and error 5
+        # and every request answered with 5; no camera is opened (source and measurer unused).
+        self.config_error = config_error
         self.tracker = tracker  # photopose.drivers.tracker.TrackerSource, optional
         self._tracker_tasks: set[asyncio.Task] = set()
         self.status_addr = status_addr
@@ -158,6 +161,8 @@ class Daemon:
 
     # -- the PLC's view ----------------------------------------------------------------
     def device_error(self) -> ErrorCode:
+        if self.config_error:
+            return ErrorCode.CONFIGURATION
         if self.camera_error:
             return self.camera_error
         if self.s.tracker_required and not (self.tracker is not None and self.tracker.connected):
@@ -232,7 +237,8 @@ class Daemon:
                                     lambda e: loop.call_soon_threadsafe(self._plc_lost, e))
         self._heartbeat.start()
         tasks = [asyncio.create_task(self._plc_loop(), name="plc")]
-        self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
+        if not self.config_error:
+            self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
         if self.s.mode == "continuous":
             tasks.append(asyncio.create_task(self._stream_loop(), name="stream"))
         if self.tracker is not None:
@@ -243,7 +249,8 @@ class Daemon:
             await stop.wait()
         finally:
             self._stopping = True  # every loop ends; a camera lost from now on is not reopened
-            tasks.append(self._camera_task)
+            if self._camera_task is not None:
+                tasks.append(self._camera_task)
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
@@ -274,7 +281,8 @@ class Daemon:
         except TimeoutError:
             pass
         loop = asyncio.get_running_loop()
-        for ex, fn in ((self._plc_exec, self.plc.close), (self._cam_exec, self.source.close)):
+        links = [(self._plc_exec, self.plc.close)] + ([(self._cam_exec, self.source.close)] if self.source is not None else [])
+        for ex, fn in links:
             try:
                 async with asyncio.timeout(SHUTDOWN_S):
                     await loop.run_in_executor(ex, fn)
@@ -419,7 +427,8 @@ class Daemon:
     async def _measure(self, commanded: np.ndarray | None) -> Outcome:
         """Trigger, grab, compute. Never raises: every failure is an Outcome with its code."""
         if err := self.device_error():
-            return Outcome.failed(err, "camera not available" if self.camera_error else "tracker not connected")
+            why = {ErrorCode.CONFIGURATION: f"bad configuration: {self.config_error}", ErrorCode.CAMERA: "camera not available"}
+            return Outcome.failed(err, why.get(err, "tracker not connected"))
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
         try:
