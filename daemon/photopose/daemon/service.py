@@ -115,8 +115,11 @@ class Daemon:
     measure(image, commanded, prior) -> Outcome; `diagnostics` (optional) has save(frame, outcome, info)."""
 
     def __init__(self, settings: Settings, plc, source, measurer, diagnostics=None, status_addr: tuple[str, int] | None = None,
-                 tracker=None):
+                 tracker=None, config_error: str = ""):
         self.s = settings
+        # A bad configuration (apart from [plc]): the daemon only tells the PLC, fault and error 5
+        # and every request answered with 5; no camera is opened (source and measurer unused).
+        self.config_error = config_error
         self.tracker = tracker  # photopose.drivers.tracker.TrackerSource, optional
         self._tracker_tasks: set[asyncio.Task] = set()
         self.status_addr = status_addr
@@ -158,6 +161,8 @@ class Daemon:
 
     # -- the PLC's view ----------------------------------------------------------------
     def device_error(self) -> ErrorCode:
+        if self.config_error:
+            return ErrorCode.CONFIGURATION
         if self.camera_error:
             return self.camera_error
         if self.s.tracker_required and not (self.tracker is not None and self.tracker.connected):
@@ -187,9 +192,10 @@ class Daemon:
     def _status_regs(self, header: Header) -> list[int]:
         return self.s.regmap.encode_header(header)[:STATUS_LEN]  # +3, the heartbeat, is its thread's
 
-    async def _sync(self) -> bool:
-        """Writes waiting values, then status, acknowledged id and error in one write. False
-        if the link is down (the poll loop reconnects and syncs again)."""
+    async def _sync(self, gone: bool = False) -> bool:
+        """Writes waiting values, then status, acknowledged id and error in one write; `gone`
+        (the daemon stopping) without READY and BUSY. False if the link is down (the poll loop
+        reconnects and syncs again)."""
         if not self.plc_up:
             return False
         async with self._lock:
@@ -197,7 +203,10 @@ class Daemon:
                 if self._pending_values is not None:
                     await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
                     self._pending_values = None
-                await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(self._header()))
+                h = self._header()
+                if gone:
+                    h = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
+                await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(h))
                 return True
             except _PLC_ERRORS as e:
                 self._plc_lost(e)
@@ -228,7 +237,8 @@ class Daemon:
                                     lambda e: loop.call_soon_threadsafe(self._plc_lost, e))
         self._heartbeat.start()
         tasks = [asyncio.create_task(self._plc_loop(), name="plc")]
-        self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
+        if not self.config_error:
+            self._camera_task = asyncio.create_task(self._open_camera(), name="camera")
         if self.s.mode == "continuous":
             tasks.append(asyncio.create_task(self._stream_loop(), name="stream"))
         if self.tracker is not None:
@@ -239,7 +249,8 @@ class Daemon:
             await stop.wait()
         finally:
             self._stopping = True  # every loop ends; a camera lost from now on is not reopened
-            tasks.append(self._camera_task)
+            if self._camera_task is not None:
+                tasks.append(self._camera_task)
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
@@ -264,18 +275,14 @@ class Daemon:
 
     async def _shutdown(self) -> None:
         self._heartbeat.stop()  # before the last status write: a stopped daemon does not beat
-        if self.plc_up:
-            try:  # tell the PLC we are gone: no READY, heartbeat stops
-                async with asyncio.timeout(4.0):
-                    if self._pending_values is not None:
-                        await self._plc_call("write_holding", self.s.regmap.values_addr, self._pending_values)
-                    h = self._header()
-                    header = Header(h.status & ~(Status.READY | Status.BUSY), h.ack_id, h.error, h.heartbeat)
-                    await self._plc_call("write_holding", self.s.regmap.header_addr, self._status_regs(header))
-            except (TimeoutError, *_PLC_ERRORS):
-                pass
+        try:  # tell the PLC we are gone: no READY, heartbeat stops
+            async with asyncio.timeout(4.0):
+                await self._sync(gone=True)
+        except TimeoutError:
+            pass
         loop = asyncio.get_running_loop()
-        for ex, fn in ((self._plc_exec, self.plc.close), (self._cam_exec, self.source.close)):
+        links = [(self._plc_exec, self.plc.close)] + ([(self._cam_exec, self.source.close)] if self.source is not None else [])
+        for ex, fn in links:
             try:
                 async with asyncio.timeout(SHUTDOWN_S):
                     await loop.run_in_executor(ex, fn)
@@ -420,7 +427,8 @@ class Daemon:
     async def _measure(self, commanded: np.ndarray | None) -> Outcome:
         """Trigger, grab, compute. Never raises: every failure is an Outcome with its code."""
         if err := self.device_error():
-            return Outcome.failed(err, "camera not available" if self.camera_error else "tracker not connected")
+            why = {ErrorCode.CONFIGURATION: f"bad configuration: {self.config_error}", ErrorCode.CAMERA: "camera not available"}
+            return Outcome.failed(err, why.get(err, "tracker not connected"))
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
         try:
