@@ -270,14 +270,17 @@ STUDY_DEG = 0.011  # the published study's attitude at 1 m
 TYPICAL_TRACKER_SCALE = 0.5  # Leica AT500/AT960 manuals: "typical results are half of the MPE values"
 
 
-def budget_cell(seed: int, n_stations: int, sigma_px: float, tracker_scale: float = 1.0) -> dict:
+def budget_cell(seed: int, n_stations: int, sigma_px: float, tracker_scale: float = 1.0, one_pose: bool = False) -> dict:
     """One cell of `photopose demo --seed SEED` (its stations, tracker draws and waypoints)
     with true-centre resections: the attitude errors (deg, angle of R·R_trueᵀ) of each link.
-    tracker_scale multiplies the tracker's σ (1: the demo's)."""
+    tracker_scale multiplies the tracker's σ (1: the demo's); one_pose puts every station at
+    the first one's pose (no spread at all)."""
     from photopose_mocks.cell import sim_cell
 
     cell = sim_cell(seed, BUDGET_WAYPOINTS, n_stations=n_stations)
     hs = cell.stations
+    if one_pose:
+        hs.W_from_P, hs.W_from_M = hs.W_from_P[:1] * n_stations, hs.W_from_M[:1] * n_stations
     field, camera = hs.scene.field(), photopose.Camera.from_dict(hs.camera)
     rng_cp, rng_px = np.random.default_rng(seed + 1), np.random.default_rng(20_000 + seed)  # the tracker's draws as write_calibration's
     stations, floor = [], []
@@ -309,18 +312,21 @@ def budget(n_cells: int, sigma_px: float) -> None:
     print(f"\nD. error budget of the demo's cell (sim_cell: {BUDGET_WAYPOINTS} waypoints 0.9–1.3 m, CP1-3 180 mm apart, tracker at "
           f"(500, -1500, 800) mm, 15 µm + 6 µm/m per coordinate; centres {sigma_px:.4f} px): attitude in deg, RMS over "
           f"{n_cells} cells (seeds 1…) of the angle of R·R_trueᵀ")
-    print(f"  {'stations':>10}{'hand-eye':>10}{'tracker only':>14}{'pred. σ':>9}{'resection':>11}{'end pose':>10}{'end p95':>9}{'cells':>7}{f'> {STUDY_DEG}°':>9}")
-    for n, scale in [(n, 1.0) for n in BUDGET_STATIONS] + [(n, TYPICAL_TRACKER_SCALE) for n in (BUDGET_STATIONS[0], BUDGET_STATIONS[-1])]:
-        cells = [c for c in (budget_cell(seed, n, sigma_px, scale) for seed in range(1, n_cells + 1)) if c]
+    print(f"  {'stations':>12}{'hand-eye':>10}{'tracker only':>14}{'pred. σ':>9}{'resection':>11}{'end pose':>10}{'end p95':>9}{'cells':>7}{f'> {STUDY_DEG}°':>9}")
+    n_max = BUDGET_STATIONS[-1]
+    rows = [(f"{n}", n, 1.0, False) for n in BUDGET_STATIONS] + [(f"{n_max}, 1 pose", n_max, 1.0, True)]
+    rows += [(f"{n}, σ×{TYPICAL_TRACKER_SCALE:g}", n, TYPICAL_TRACKER_SCALE, False) for n in (BUDGET_STATIONS[0], n_max)]
+    for label, n, scale, one_pose in rows:
+        cells = [c for c in (budget_cell(seed, n, sigma_px, scale, one_pose) for seed in range(1, n_cells + 1)) if c]
         end = [x for c in cells for x in c["end"]]
-        label = f"{n}" if scale == 1.0 else f"{n}, σ×{scale:g}"
-        print(f"  {label:>10}{rms([c['he'] for c in cells]):10.5f}{rms([c['he_floor'] for c in cells]):14.5f}"
+        print(f"  {label:>12}{rms([c['he'] for c in cells]):10.5f}{rms([c['he_floor'] for c in cells]):14.5f}"
               f"{rms([c['he_sigma'] for c in cells]):9.5f}{rms([x for c in cells for x in c['res']]):11.5f}"
               f"{rms(end):10.5f}{np.percentile(end, 95):9.5f}{len(cells):>7}"
               f"{sum(rms(c['end']) > STUDY_DEG for c in cells):>9}")
     print("  (hand-eye: M_from_P solved vs true; tracker only: solved from exact camera poses and the same tracker points;\n"
           "   pred. σ: √trace of its rotation covariance; resection: W_from_P per frame vs true; end pose: W_from_M vs true;\n"
           f"   > {STUDY_DEG}°: cells whose end pose RMS over the waypoints (what the demo prints) is above the published study's;\n"
+          f"   1 pose: every station at the first one's pose, so no spread of orientations;\n"
           f"   σ×{TYPICAL_TRACKER_SCALE:g}: the tracker at its maker's \"typical\" level, half the MPE the demo uses as 1 σ; not the demo's)")
 
 
