@@ -32,6 +32,12 @@ def open_camera(driver: str, calibration, settings: dict):
     return open_source(driver, **settings)
 
 
+def _served(p: dict):
+    from photopose.daemon.served import ServedRegisters
+
+    return ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+
+
 def build(config: Config, *, plc=None, source=None) -> Daemon:
     """The daemon of a config; `plc` and `source` replace the configured drivers (the demo
     shares its mock camera with the simulated robot)."""
@@ -39,9 +45,7 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
 
     p = config.plc
     if plc is None and p["mode"] == "server":
-        from photopose.daemon.served import ServedRegisters
-
-        plc = ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+        plc = _served(p)
     elif plc is None:
         plc = ModbusClient(p["host"], port=p["port"], unit=p["unit"], timeout_s=p["timeout_ms"] / 1e3)
     if source is None:
@@ -76,7 +80,7 @@ def report_config_fault(error: ConfigError) -> bool:
     from photopose.drivers.modbus import ModbusClient, ModbusError
 
     try:
-        regmap = RegisterMap(text_plc["command_base"], text_plc["result_base"], text_plc["word_order"])
+        regmap = RegisterMap.from_plc(text_plc)
         client = ModbusClient(text_plc["host"], port=text_plc["port"], unit=text_plc["unit"], timeout_s=1.0)
         client.connect()
         try:
@@ -97,11 +101,8 @@ def build_config_fault(error: ConfigError) -> Daemon | None:
     p = _valid_plc(error, "server")
     if p is None:
         return None
-    from photopose.daemon.served import ServedRegisters
-
-    link = ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
-    settings = Settings(RegisterMap(p["command_base"], p["result_base"], p["word_order"]), p["poll_ms"] / 1e3)
-    return Daemon(settings, link, source=None, measurer=None, config_error=str(error))
+    settings = Settings(RegisterMap.from_plc(p), p["poll_ms"] / 1e3)
+    return Daemon(settings, _served(p), source=None, measurer=None, config_error=str(error))
 
 
 async def serve(daemon: Daemon) -> None:

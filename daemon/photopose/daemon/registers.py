@@ -101,6 +101,11 @@ class RegisterMap:
             raise ValueError(f"command block {self.command_base}..{self.command_base + COMMAND_LEN - 1} overlaps "
                              f"result block {self.result_base}..{self.result_base + RESULT_LEN - 1}")
 
+    @classmethod
+    def from_plc(cls, plc: dict) -> "RegisterMap":
+        """The map of a config's `[plc]` section."""
+        return cls(plc["command_base"], plc["result_base"], plc["word_order"])
+
     @property
     def header_addr(self) -> int:
         return self.result_base

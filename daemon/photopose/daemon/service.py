@@ -58,7 +58,7 @@ class Settings:
     @classmethod
     def from_config(cls, config) -> "Settings":
         p, d, t = config.plc, config.daemon, config.tracker
-        return cls(RegisterMap(p["command_base"], p["result_base"], p["word_order"]), p["poll_ms"] / 1e3, d["mode"],
+        return cls(RegisterMap.from_plc(p), p["poll_ms"] / 1e3, d["mode"],
                    config.camera["timeout_ms"] / 1e3, d["measure_timeout_ms"] / 1e3, d["prior_max_age_s"],
                    d["prior_max_mm"], d["prior_max_deg"], d["reconnect_max_s"], t["point"], t["required"], t["timeout_ms"] / 1e3)
 
