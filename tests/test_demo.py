@@ -21,6 +21,7 @@ def test_demo_prints_accuracy_beyond_the_study(tmp_path):
     r = run_cli("demo", "--out", tmp_path / "demo")
     assert r.returncode == 0, r.stdout + r.stderr
     out = r.stdout
+    assert "simulated sensors: tracker 15 µm + 6 µm/m per coordinate as 1 σ" in out
     assert "hand-eye calibrated from 16 station(s)" in out
     assert "8 of 8 waypoints measured; 1 request(s) refused (error codes [1]" in out
     pos = number(r"position error RMS ([0-9.]+) mm", out)

@@ -24,6 +24,8 @@ class SimCell:
     stations: scenes.HandEyeStations  # scene, camera, true M_from_P, control points, stations
     commanded: list  # W_from_M the PLC commands, per waypoint
     actual: list  # W_from_M the robot reaches (the truth)
+    robot_error_mm: float = 0.3  # how far it misses, 1 σ per axis
+    robot_error_deg: float = 0.03
 
     @property
     def scene(self):
@@ -51,7 +53,7 @@ def sim_cell(seed: int = 0, n_waypoints: int = 10, *, n_stations: int = 1, robot
         miss = Pose.from_opk(*rng.normal(0, robot_error_mm, 3), *rng.normal(0, robot_error_deg, 3))
         commanded.append(W_from_M)
         actual.append(W_from_M @ miss)
-    return SimCell(st, commanded, actual)
+    return SimCell(st, commanded, actual, robot_error_mm, robot_error_deg)
 
 
 def write_calibration(cell: SimCell, directory: str, seed: int = 0) -> dict:

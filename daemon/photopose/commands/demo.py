@@ -40,6 +40,21 @@ def _say(args, text: str = "") -> None:
         print(text, flush=True)
 
 
+def _sensors(cell) -> str:
+    """What the simulation assumes, so the accuracy below can be judged (docs/handeye.md)."""
+    from photopose import handeye as he
+
+    st = cell.stations
+    cp = np.vstack([st.control_in_W(i) for i in range(len(st.W_from_P))])
+    range_m = np.linalg.norm(cp - st.tracker_position, axis=1) / 1000.0
+    sigma_um = he.tracker_sigma_mm(cp, st.tracker_position) * 1e3
+    return (f"simulated sensors: tracker {he.TRACKER_SIGMA_MM * 1e3:.0f} µm + {he.TRACKER_SIGMA_MM_PER_M * 1e3:.0f} µm/m "
+            f"per coordinate as 1 σ (a tracker's transverse MPE, twice its typical error), {sigma_um.min():.0f}–{sigma_um.max():.0f} µm "
+            f"at the control points {range_m.min():.1f}–{range_m.max():.1f} m away; "
+            f"camera frames rendered with the renderer's noise (docs/renderer.md); robot misses each waypoint by "
+            f"{cell.robot_error_mm} mm / {cell.robot_error_deg} deg (1 σ per axis)")
+
+
 def _rms(values) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
 
@@ -121,6 +136,7 @@ def run(args) -> int:
 
     logs.setup("info", file=os.path.abspath(os.path.join(args.out, "daemon.log")))  # the terminal is the table's
     cell = sim_cell(args.seed, args.waypoints, n_stations=args.stations)
+    _say(args, _sensors(cell))
     paths = write_calibration(cell, os.path.join(args.out, "calibration"), seed=args.seed)
     M_from_P = read_pose_json(paths["handeye"])
     he_err = correction(M_from_P, cell.stations.M_from_P, 0, 0)
