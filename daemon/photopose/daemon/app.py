@@ -32,6 +32,12 @@ def open_camera(driver: str, calibration, settings: dict):
     return open_source(driver, **settings)
 
 
+def _served(p: dict):
+    from photopose.daemon.served import ServedRegisters
+
+    return ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+
+
 def build(config: Config, *, plc=None, source=None) -> Daemon:
     """The daemon of a config; `plc` and `source` replace the configured drivers (the demo
     shares its mock camera with the simulated robot)."""
@@ -39,9 +45,7 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
 
     p = config.plc
     if plc is None and p["mode"] == "server":
-        from photopose.daemon.served import ServedRegisters
-
-        plc = ServedRegisters(p["bind"], p["port"], p["command_base"], p["result_base"])
+        plc = _served(p)
     elif plc is None:
         plc = ModbusClient(p["host"], port=p["port"], unit=p["unit"], timeout_s=p["timeout_ms"] / 1e3)
     if source is None:
@@ -59,16 +63,24 @@ def build(config: Config, *, plc=None, source=None) -> Daemon:
                   diagnostics, status_addr, tracker)
 
 
-def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
-    """Tells the PLC (when its own settings are valid) that the configuration is bad:
-    status fault, error 5, no ready. Best effort, one attempt. Not in server mode: there the
-    PLC finds no server listening."""
-    if text_plc is None or text_plc.get("mode") != "client" or any(key.startswith("plc.") for key, _, _ in error.errors):
+def _valid_plc(error: ConfigError, mode: str) -> dict | None:
+    """The `[plc]` section of a bad config when it is valid and in `mode`, else None."""
+    plc = error.sections.get("plc")
+    if plc is None or plc.get("mode") != mode or any(key.startswith("plc.") for key, _, _ in error.errors):
+        return None
+    return plc
+
+
+def report_config_fault(error: ConfigError) -> bool:
+    """Client mode, `[plc]` valid: tells the PLC that the configuration is bad (status fault,
+    error 5, no ready). Best effort, one attempt. Server mode: see build_config_fault."""
+    text_plc = _valid_plc(error, "client")
+    if text_plc is None:
         return False
     from photopose.drivers.modbus import ModbusClient, ModbusError
 
     try:
-        regmap = RegisterMap(text_plc["command_base"], text_plc["result_base"], text_plc["word_order"])
+        regmap = RegisterMap.from_plc(text_plc)
         client = ModbusClient(text_plc["host"], port=text_plc["port"], unit=text_plc["unit"], timeout_s=1.0)
         client.connect()
         try:
@@ -80,6 +92,17 @@ def report_config_fault(error: ConfigError, text_plc: dict | None) -> bool:
     except (ModbusError, OSError, ValueError) as e:
         log.warning("could not report the configuration fault to the PLC: %s", e)
         return False
+
+
+def build_config_fault(error: ConfigError) -> Daemon | None:
+    """Server mode, `[plc]` valid, another section bad: a daemon serving the register map only
+    to say so (fault, error 5, every request answered with 5 and the reason logged), since a
+    PLC finding no server could not read why. None otherwise."""
+    p = _valid_plc(error, "server")
+    if p is None:
+        return None
+    settings = Settings(RegisterMap.from_plc(p), p["poll_ms"] / 1e3)
+    return Daemon(settings, _served(p), source=None, measurer=None, config_error=str(error))
 
 
 async def serve(daemon: Daemon) -> None:
