@@ -206,20 +206,21 @@ class RowSpans {
   double cx_, cy_, alpha_, inv_alpha_, beta_, gamma_;
 };
 
-// The k-th smallest (0-based) of n <= 65535 unsigned integer keys, decided bit by bit from the
+// The k-th smallest (0-based) of n < 2^bits unsigned integer keys, decided bit by bit from the
 // top: the largest t with at most k keys below it; above the keys' highest differing bit all
 // agree. Branch-free inner loops: a quickselect on noisy samples mispredicts about every other
 // comparison, which cost most of the background's time. (Splitting the keys on each bit and
 // keeping the side holding rank k was slower on the ring profiles: 0.59 against 0.45 µs a call.)
+// Bits below `lowest` are left 0.
 template <typename Key>
-inline Key SelectKey(const Key* key, int n, int k) {
+inline Key SelectKey(const Key* key, int n, int k, int lowest = 0) {
   Key all_or = 0, all_and = static_cast<Key>(~Key{0});
   for (int i = 0; i < n; ++i) all_or |= key[i], all_and &= key[i];
   const Key differ = all_or ^ all_and;
   if (differ == 0) return all_and;
   const int top = 31 - __builtin_clz(differ);
   Key ans = static_cast<Key>(all_and & ~((std::uint64_t{2} << top) - 1));
-  for (int b = top; b >= 0; --b) {
+  for (int b = top; b >= lowest; --b) {
     const Key t = static_cast<Key>(ans | (Key{1} << b));
     Key below = 0;  // in the keys' width: 16-bit lanes vectorise 8 at a time
     for (int i = 0; i < n; ++i) below += key[i] < t;
@@ -309,7 +310,9 @@ inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0
 
 // The element of rank round(q·(n − 1)), exactly as nth_element finds it, selected on
 // order-preserving integer keys of the floats (nth_element's mispredictions cost ring reading a
-// third of its time). Overwrites the range with the keys.
+// third of its time). The top 16 bits of the keys (sign, exponent, 7 bits of mantissa) are decided
+// over all keys, the rest only over the few keys that share them: 0.37 against 0.54 µs a call on
+// the ring profiles of the samples. Overwrites the range.
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
   const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
@@ -319,7 +322,15 @@ float Percentile(float* begin, float* end, double q) {
     std::memcpy(&b, begin + i, 4);
     key[i] = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
   }
-  std::uint32_t ans = SelectKey(key, n, k);
+  const std::uint32_t hi = SelectKey(key, n, k, 16) >> 16;
+  int m = 0, below = 0;
+  for (int i = 0; i < n; ++i) {  // keys with other top bits are all below or all above rank k
+    const std::uint32_t v = key[i];
+    below += (v >> 16) < hi;
+    key[m] = v;
+    m += (v >> 16) == hi;
+  }
+  std::uint32_t ans = SelectKey(key, m, k - below);
   ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
   float out;
   std::memcpy(&out, &ans, 4);
@@ -573,7 +584,8 @@ void Detector::Background(const ImageView<T>& im) {
   grid_med_.resize(grid_w_ * grid_h_);
   noise_.resize(grid_w_ * grid_h_);
   cell_samples_.resize((cell / step + 1) * (cell / step + 1));
-  std::uint16_t* v = cell_samples_.data();
+  // Samples in the pixels' width: 8-bit keys are counted 16 at a time (n <= 15² < 256 per cell).
+  T* v = reinterpret_cast<T*>(cell_samples_.data());
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
@@ -582,17 +594,18 @@ void Detector::Background(const ImageView<T>& im) {
         for (int x = gx * cell + step / 2; x < x1; x += step) v[n++] = im(x, y);
       if (n == 0) v[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
       const int med = SelectKey(v, n, MedianRank(n));
-      for (int k = 0; k < n; ++k) v[k] = static_cast<std::uint16_t>(std::abs(v[k] - med));
+      for (int k = 0; k < n; ++k) v[k] = static_cast<T>(std::abs(v[k] - med));
       grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
       noise_[gy * grid_w_ + gx] = 1.4826f * SelectKey(v, n, MedianRank(n));
     }
   }
+  std::uint16_t* g = cell_samples_.data();
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
       for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
-        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) v[n++] = grid_med_[j * grid_w_ + i];
-      grid_bg_[gy * grid_w_ + gx] = SelectKey(v, n, MedianRank(n));
+        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) g[n++] = grid_med_[j * grid_w_ + i];
+      grid_bg_[gy * grid_w_ + gx] = SelectKey(g, n, MedianRank(n));
     }
   }
   for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
