@@ -1075,21 +1075,24 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
     const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
-    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals; the
-    // window's are kept for the weighted sums (RowSpans' sqrt and rounding are most
-    // of the time here). An empty window is stored as first > last.
-    window_spans_.resize(2 * std::max(0, y1 - y0 + 1));
+    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals: s[0..1] the
+    // annulus's outer bounds, s[2..3] the window, each empty as first > last. All rows' first:
+    // rows are independent, so their square roots overlap instead of waiting for each other.
+    window_spans_.resize(4 * std::max(0, y1 - y0 + 1));
     int* span = window_spans_.data();
+    for (int y = y0; y <= y1; ++y) {
+      int* s = span + 4 * (y - y0);
+      if (!row_span(y, b2, im.width, &s[0], &s[1])) {
+        s[0] = 1, s[1] = 0, s[2] = 1, s[3] = 0;  // the window, inside, is empty too
+        continue;
+      }
+      if (!row_span(y, w2, im.width, &s[2], &s[3])) s[2] = s[1] + 1, s[3] = s[1];
+    }
     std::int64_t bsum = 0, bn = 0;
     for (int y = y0; y <= y1; ++y) {
-      int ob, oe, ib, ie;
-      int* s = span + 2 * (y - y0);
-      s[0] = 1, s[1] = 0;  // empty
-      if (!row_span(y, b2, im.width, &ob, &oe)) continue;  // the window, inside, is empty too
-      if (row_span(y, w2, im.width, &ib, &ie))
-        s[0] = ib, s[1] = ie;
-      else
-        ib = oe + 1, ie = oe;
+      const int* s = span + 4 * (y - y0);
+      const int ob = s[0], oe = s[1], ib = s[2], ie = s[3];
+      if (ob > oe) continue;
       const T* row = im.data + y * im.stride;
       for (int x = ob; x < std::min(ib, oe + 1); ++x) bsum += row[x];
       for (int x = std::max(ob, ie + 1); x <= oe; ++x) bsum += row[x];
@@ -1101,7 +1104,7 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int floor_bg = static_cast<int>(std::floor(bg));
     double sw = 0, swx = 0, swy = 0;
     for (int y = y0; y <= y1; ++y) {
-      const int ib = span[2 * (y - y0)], ie = span[2 * (y - y0) + 1];
+      const int ib = span[4 * (y - y0) + 2], ie = span[4 * (y - y0) + 3];
       if (ib > ie) continue;
       const T* row = im.data + y * im.stride;
       // 32-bit sums with x from the span's start vectorise; Σ v·dx needs 64 bits for 16-bit pixels.
