@@ -959,6 +959,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
   const auto in_frame = [&](double x, double y) { return x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1; };
   int m = 0;
+  float brightest = -std::numeric_limits<float>::infinity();
   for (int j = 0; j < NA; j += 4) {  // NA = 8N; points outside the frame are sampled at (0, 0) and dropped
     double x[4], y[4];
     bool ok[4];
@@ -970,12 +971,14 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     float v[4];
     Sample4(im, x, y, v);
     for (int k = 0; k < 4; ++k)
-      if (ok[k]) samples_[m++] = prof[j + k] = v[k];
+      if (ok[k]) brightest = std::max(brightest, samples_[m++] = prof[j + k] = v[k]);
   }
   if (m < NA / 4) return;
-  const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
   const double dot = t.peak - t.background;
-  if (!(dot > 0) || ring_hi - t.background < options_.min_ring_contrast * dot) return;
+  // No ring if even the brightest sample is too dark (most plain dots): no percentile needed.
+  if (!(dot > 0) || brightest - t.background < options_.min_ring_contrast * dot) return;
+  const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
+  if (ring_hi - t.background < options_.min_ring_contrast * dot) return;
   t.coded = true;
   DetectionSummary& s = result_.summary;
   if (!options_.decode) return;
