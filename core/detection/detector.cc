@@ -454,7 +454,8 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
 //   without overlapping.)
 // - Something bright across a 0 sector (a cable tie, a glint) makes it a 1. Such things go on
 //   beyond the ring: a 1 sector that is still bright at kBeyondRho, where no other target's
-//   pattern explains it, is not trusted.
+//   pattern explains it, may be a 0; the ring loses its ID if clearing some of those sectors
+//   gives another valid code.
 template <typename T>
 void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
   constexpr int kRim = 32;
@@ -494,20 +495,31 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       doubtful = covers && !InFront(im, c, o);
       if (doubtful) break;
     }
+    std::uint32_t crossed = 0;  // 1 sectors still bright beyond the ring, unexplained
     for (int k = 0; k < N && !doubtful; ++k) {
       if (!((c.word >> k) & 1)) continue;
-      for (int i = 2; i < NS - 2 && !doubtful; ++i) {
+      for (int i = 2; i < NS - 2 && !((crossed >> k) & 1); ++i) {
         const int j = Wrap(c.phase + NS * k + i, NA);
         double x, y;
         aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
         if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1 || Sample(im, x, y) <= c.ring_mid) continue;
-        doubtful = true;
+        bool explained = false;
         for (const Candidate& o : cands_) {
           if (&o == &c || std::abs(o.t.x - x) > kRingOuter * o.t.a || std::abs(o.t.y - y) > kRingOuter * o.t.a) continue;
           const double rho = Affine(o.t).Rho(x, y);
-          if (rho < (o.t.coded ? kRingOuter + 0.1 : 1.5)) doubtful = false;  // its ring or its dot
+          explained = explained || rho < (o.t.coded ? kRingOuter + 0.1 : 1.5);  // its ring or its dot
         }
+        if (!explained) crossed |= 1u << k;
       }
+    }
+    // The true word would be the read one with some of the crossed sectors cleared. Valid codes
+    // have an even number of bits, so one crossed sector (a glint across the ring) cannot hide
+    // another valid code; a thing crossing the ring twice (a cable tie) can.
+    if (__builtin_popcount(crossed) > 8) {
+      doubtful = true;
+    } else {
+      for (std::uint32_t flipped = crossed; flipped && !doubtful; flipped = (flipped - 1) & crossed)
+        doubtful = IsValidCode(CodeFromWord(c.word & ~flipped, N), N);
     }
     if (doubtful) {
       c.t.id = -1;
