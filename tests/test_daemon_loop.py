@@ -183,6 +183,7 @@ def test_continuous_mode_streams(arun):
         t = time.monotonic() + 10.0  # generous: the machine may be loaded; exits at 5
         while time.monotonic() < t and len(seen) < 5:
             seen.add(header(plc).ack_id)
+            seen.discard(0)  # the header before the first result, not a result
             await asyncio.sleep(0.002)
         assert len(seen) >= 5, "results must stream with a changing sequence number"
 
