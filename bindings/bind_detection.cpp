@@ -30,6 +30,8 @@ DetectionOptions OptionsFrom(int bits, const py::kwargs& kw) {
     else if (key == "max_axis_ratio") o.max_axis_ratio = v.cast<double>();
     else if (key == "max_edge_rms") o.max_edge_rms = v.cast<double>();
     else if (key == "edge_rms_floor_px") o.edge_rms_floor_px = v.cast<double>();
+    else if (key == "occluder_gap_px") o.occluder_gap_px = v.cast<double>();
+    else if (key == "max_centre_shift_px") o.max_centre_shift_px = v.cast<double>();
     else if (key == "min_decode_radius_px") o.min_decode_radius_px = v.cast<double>();
     else if (key == "min_ring_contrast") o.min_ring_contrast = v.cast<double>();
     else if (key == "centre_method") o.centre_method = v.cast<std::string>();
@@ -118,6 +120,7 @@ PHOTOPOSE_BINDING(detection, 20) {
       .def_readonly("rejected_size", &DetectionSummary::rejected_size)
       .def_readonly("rejected_edge", &DetectionSummary::rejected_edge)
       .def_readonly("rejected_shape", &DetectionSummary::rejected_shape)
+      .def_readonly("rejected_context", &DetectionSummary::rejected_context)
       .def_readonly("ring_segments", &DetectionSummary::ring_segments)
       .def_readonly("rings_unread", &DetectionSummary::rings_unread)
       .def_readonly("targets", &DetectionSummary::targets)
@@ -126,9 +129,9 @@ PHOTOPOSE_BINDING(detection, 20) {
       .def_readonly("background_median", &DetectionSummary::background_median)
       .def("__repr__", [](const DetectionSummary& s) {
         return py::str("DetectionSummary(targets={}, coded={}, components={}, rejected_size={}, rejected_edge={}, "
-                       "rejected_shape={}, ring_segments={}, rings_unread={}, noise_sigma={:.2f})")
+                       "rejected_shape={}, rejected_context={}, ring_segments={}, rings_unread={}, noise_sigma={:.2f})")
             .format(s.targets, s.coded, s.components, s.rejected_size, s.rejected_edge, s.rejected_shape,
-                    s.ring_segments, s.rings_unread, s.noise_sigma);
+                    s.rejected_context, s.ring_segments, s.rings_unread, s.noise_sigma);
       });
 
   py::class_<Detections>(m, "Detections", "Targets found in one frame; row i of every array is target i.")

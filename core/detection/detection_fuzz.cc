@@ -79,6 +79,8 @@ void Frame(Detector& reused, std::mt19937& rng) {
   o.cell_px = 8 + rng() % 100;
   o.threshold_sigma = 1 + rng() % 10;
   o.centre_method = (rng() % 2) ? "centroid" : "ellipse";
+  o.occluder_gap_px = 0.5 * (rng() % 11);
+  o.max_centre_shift_px = 0.01 + 0.1 * (rng() % 10);
   Detector(o).Detect(view);
 }
 

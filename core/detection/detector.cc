@@ -3,6 +3,7 @@
 #include <Eigen/Dense>
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -26,6 +27,8 @@ void DetectionOptions::Check() const {
   PHOTOPOSE_CHECK(max_radius_px <= 1000, "max_radius_px must be <= 1000");
   PHOTOPOSE_CHECK(max_axis_ratio >= 1.0, "max_axis_ratio must be >= 1");
   PHOTOPOSE_CHECK(max_edge_rms > 0 && edge_rms_floor_px > 0, "max_edge_rms and edge_rms_floor_px must be > 0");
+  PHOTOPOSE_CHECK(occluder_gap_px >= 0 && occluder_gap_px <= 50, "occluder_gap_px must be in [0, 50], got ", occluder_gap_px);
+  PHOTOPOSE_CHECK(max_centre_shift_px > 0 && std::isfinite(max_centre_shift_px), "max_centre_shift_px must be > 0");
   PHOTOPOSE_CHECK(min_decode_radius_px >= 1.0, "min_decode_radius_px must be >= 1");
   PHOTOPOSE_CHECK(min_ring_contrast > 0 && min_ring_contrast < 1, "min_ring_contrast must be in (0, 1)");
   PHOTOPOSE_CHECK(centre_method == "centroid" || centre_method == "ellipse",
@@ -308,6 +311,73 @@ float Percentile(float* begin, float* end, double q) {
   return out;
 }
 
+// Around a measured blob: kAround samples on its ellipse grown by `gap` px, (a + gap, b + gap)
+// at angles 2πj/kAround; false if one is outside the frame.
+constexpr int kAround = 32;
+const std::array<double, 2 * kAround>& AroundUnit() {  // cos, then sin, of the angles
+  static const auto u = [] {
+    std::array<double, 2 * kAround> v{};
+    for (int j = 0; j < kAround; ++j) v[j] = std::cos(2 * kPi * j / kAround), v[kAround + j] = std::sin(2 * kPi * j / kAround);
+    return v;
+  }();
+  return u;
+}
+
+template <typename T>
+bool SampleAround(const ImageView<T>& im, const Target& t, double gap, float* out) {
+  const auto& unit = AroundUnit();
+  const double c = std::cos(t.angle_rad), s = std::sin(t.angle_rad);
+  for (int j = 0; j < kAround; j += 4) {
+    double x[4], y[4];
+    for (int k = 0; k < 4; ++k) {
+      const double u = (t.a + gap) * unit[j + k], v = (t.b + gap) * unit[kAround + j + k];
+      x[k] = t.x + c * u - s * v, y[k] = t.y + s * u + c * v;
+      if (!(x[k] >= 0 && y[k] >= 0 && x[k] <= im.width - 1 && y[k] <= im.height - 1)) return false;
+    }
+    Sample4(im, x, y, out + j);
+  }
+  return true;
+}
+
+// A target's image is a bright disk on a background at least as bright as the local one; an
+// opaque thing in front (not retro-reflective) is darker. An eighth of the ellipse grown by
+// `gap` px (beyond the reach of the blur) darker than the background by 3σ on average means the
+// blob may be cut: a ring sector whose dot is hidden, a dot partly covered (its centre is off).
+// Rendered frames: the worst eighth of fully visible targets ≥ −1.6σ, of cut ring segments ≤ −3.8σ.
+template <typename T>
+bool NextToOccluder(const ImageView<T>& im, const Target& t, double gap, double sigma) {
+  float v[kAround];
+  if (!SampleAround(im, t, gap, v)) return false;  // at the frame border: not known
+  for (int j = 0; j < kAround; j += 4)
+    if (v[j] + v[j + 1] + v[j + 2] + v[j + 3] < 4 * (t.background - 3 * sigma)) return true;
+  return false;
+}
+
+// A blurred disk's image is point-symmetric about its centre (the image of a circle is an
+// ellipse, the blur is symmetric), at any view angle: its skirt, 1 px outside the half-maximum
+// ellipse, has no odd harmonics. Glints (stars, triangles, hooks, crescents) do; harmonics 3 and
+// 5 are tested (1 also follows a shading gradient and centre error). Their amplitude over 32
+// samples has a noise of about 0.25σ per coefficient. Rendered fully visible targets and the
+// samples ≤ 0.016 of the contrast, the star glints that passed the edge test 0.065.
+template <typename T>
+bool SkirtAsymmetric(const ImageView<T>& im, const Target& t, double sigma) {
+  constexpr double kGapPx = 1.0, kMaxOdd = 0.03;
+  float v[kAround];
+  if (!SampleAround(im, t, kGapPx, v)) return false;
+  const auto& unit = AroundUnit();
+  double power = 0;
+  for (const int m : {3, 5}) {
+    double cm = 0, sm = 0;
+    for (int j = 0; j < kAround; ++j) {
+      const int k = (m * j) % kAround;
+      cm += v[j] * unit[k], sm += v[j] * unit[kAround + k];
+    }
+    power += cm * cm + sm * sm;
+  }
+  const double amplitude = 2.0 / kAround * std::sqrt(power);
+  return amplitude > std::max(kMaxOdd * (t.peak - t.background), 3 * sigma);
+}
+
 }  // namespace
 
 Detector::Detector(const DetectionOptions& options) : options_(options) {
@@ -404,7 +474,10 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   }
   DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
-    Centroid(image, &c);
+    if (Centroid(image, &c) > options_.max_centre_shift_px) {
+      ++s.rejected_context;
+      continue;
+    }
     if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
     result_.targets.push_back(c.t);
     if (c.t.id >= 0) ++s.coded;
@@ -487,6 +560,16 @@ void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t ne
   };
   for (std::size_t j = next; j < comp_order_.size(); ++j) claim(comps_[comp_order_[j]]);
   for (std::size_t j = split_next; j < split_comps_.size(); ++j) claim(split_comps_[j]);
+  // A dot from a deferred or split component comes after the compact ring segments around it,
+  // which were measured as dots: they are dropped now, as they would have been claimed.
+  const auto last = cands_.end() - 1;
+  const auto kept = std::remove_if(cands_.begin(), last, [&](const Candidate& o) {
+    if (o.t.coded || std::abs(o.t.x - cand->t.x) > reach || std::abs(o.t.y - cand->t.y) > reach) return false;
+    const double rho = aff.Rho(o.t.x, o.t.y);
+    return rho > 1.2 && rho < 3.8;
+  });
+  result_.summary.ring_segments += static_cast<int>(last - kept);
+  cands_.erase(kept, last);
 }
 
 // A component that is no ellipse may be a dot merged with its own code ring (steep views,
@@ -883,6 +966,14 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   t.peak = peak;
   t.background = bg;
   t.quality = std::clamp(1.0 - edge_rms_px / limit, 0.0, 1.0);
+  // Shape tests that need the ellipse: an occluder next to the blob; and, when the edge is
+  // ragged (quality < 0.5: no rendered or sample target, ≥ 0.79 at the 1st percentile), a skirt
+  // that is not point-symmetric.
+  if ((options_.occluder_gap_px > 0 && NextToOccluder(im, t, options_.occluder_gap_px, s.noise_sigma)) ||
+      (t.quality < 0.5 && SkirtAsymmetric(im, t, s.noise_sigma))) {
+    ++s.rejected_context;
+    return false;
+  }
   out->half_level = half;
   out->phase = 0;
   out->word = 0;
@@ -1020,9 +1111,10 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
 // Gray-weighted centroid: weights I − b over the pixels inside 1.5× the half-maximum ellipse
 // (the middle of the dark annulus of a coded target) or, for a plain dot, a window that also
 // takes in the blur tail; b is the mean of the annulus just outside the window. Twice, the
-// window re-centred on the previous estimate.
+// window re-centred on the previous estimate. Returns the centroid's distance from the ellipse
+// centre: for a blurred disk both are its centre (≤ 0.035 px on rendered frames and samples).
 template <typename T>
-void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
+double Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
   const double ellipse_x = t.x, ellipse_y = t.y;
   const double rho_w = t.coded ? 1.5 : 1.0 + std::max(0.5, 2.5 / t.b);
@@ -1087,6 +1179,7 @@ void Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     t.x = ellipse_x;
     t.y = ellipse_y;
   }
+  return std::hypot(w.x - ellipse_x, w.y - ellipse_y);
 }
 
 // Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the

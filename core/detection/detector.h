@@ -31,6 +31,10 @@ struct DetectionOptions {
   double max_edge_rms = 0.035;     // RMS of the edge points' distance to the ellipse, in units of
                                    // sqrt(a b), above which a blob is not an ellipse
   double edge_rms_floor_px = 0.12; // ... but never stricter than this many px
+  double occluder_gap_px = 2.5;    // a blob with something darker than the background (an occluder) this
+                                   // many px outside its half-maximum ellipse may be cut: rejected (0: off)
+  double max_centre_shift_px = 0.15;  // gray-weighted centroid this far from the ellipse centre: something
+                                      // else bright in the window (a glint, a cable tie): rejected
   double min_decode_radius_px = 2.5;  // smaller dots are not decoded (reported plain)
   double min_ring_contrast = 0.35;    // ring brightness / dot brightness to count as a ring
   bool correct_perspective = false;   // of coded targets, from the code ring's inner edge (docs/detection.md: too noisy yet)
@@ -56,6 +60,7 @@ struct DetectionSummary {
   int rejected_size = 0;
   int rejected_edge = 0;     // touching the frame border
   int rejected_shape = 0;    // not elliptic (glints, merged blobs, arcs, cable ties)
+  int rejected_context = 0;  // elliptic, but next to an occluder or with something bright in its window
   int ring_segments = 0;     // components suppressed as parts of a code ring
   int rings_unread = 0;      // rings seen but not read (cut, occluded, ambiguous, invalid)
   int targets = 0;
@@ -126,7 +131,7 @@ class Detector {
   template <typename T> void Decode(const ImageView<T>& image, Candidate* cand);
   template <typename T> void Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next);
   template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
-  template <typename T> void Centroid(const ImageView<T>& image, Candidate* cand);
+  template <typename T> double Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   double BackgroundAt(double x, double y) const;

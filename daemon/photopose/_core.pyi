@@ -55,6 +55,7 @@ class DetectionSummary:
     rejected_size: int
     rejected_edge: int
     rejected_shape: int
+    rejected_context: int
     ring_segments: int
     rings_unread: int
     targets: int
