@@ -68,6 +68,7 @@ class RenderedStats:
     n_coded: int = 0  # fully visible coded targets with r >= 4 px
     n_decoded: int = 0
     n_occluded_coded: int = 0
+    n_visible: int = 0  # fully visible targets (the rows of errors are the ones found)
     detect_ms: list = field(default_factory=list)
 
     @property
@@ -98,6 +99,7 @@ def evaluate_rendered(seeds, *, bits: int = 14, **render_options) -> RenderedSta
         targets = r.truth["targets"]
         visible = [t for t in targets if t["fully_visible"]]
         stats.errors.append(match(det, visible, r.image.shape).errors)
+        stats.n_visible += len(visible)
         everything = match(det, targets, r.image.shape)
         stats.wrong_ids += [(seed, *w) for w in everything.wrong_ids]
         stats.false_positives += [(seed, *p) for p in everything.false_positives_inside]

@@ -126,6 +126,20 @@ TEST(Detector, FeaturelessFramesGiveNothing) {
   EXPECT_TRUE(det.Detect(ImageView<std::uint16_t>{noise.data(), 300, 200, 300}).targets.empty());
 }
 
+TEST(Detector, DotNextToAnOccluderIsRejected) {
+  // An opaque bar (darker than the background) 1 px from a dot's edge (within the blur's reach), then 6 px.
+  for (const double gap : {1.0, 6.0}) {
+    Scene s;
+    s.Target(160.4, 120.3, 5.0, 0, 14, 0);
+    for (int y = 100; y < 140; ++y)
+      for (int x = static_cast<int>(165.4 + gap); x < 175 + gap; ++x) s.img[y * s.w + x] = 2;
+    Detector det;
+    const DetectionResult& r = det.Detect(s.View());
+    EXPECT_EQ(r.targets.size(), gap < 2 ? 0u : 1u) << "bar " << gap << " px from the edge";
+    EXPECT_EQ(r.summary.rejected_context, gap < 2 ? 1 : 0);
+  }
+}
+
 TEST(Detector, BadInput) {
   DetectionOptions o;
   o.bits = 7;
@@ -133,6 +147,12 @@ TEST(Detector, BadInput) {
   EXPECT_THROW(Detector{o}, std::invalid_argument);
   o = DetectionOptions();
   o.centre_method = "median";
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = DetectionOptions();
+  o.occluder_gap_px = -1;
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+  o = DetectionOptions();
+  o.max_centre_shift_px = 0;
   EXPECT_THROW(o.Check(), std::invalid_argument);
   Detector det;
   EXPECT_THROW(det.Detect(ImageView<std::uint8_t>{nullptr, 10, 10, 10}), std::invalid_argument);
