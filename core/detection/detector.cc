@@ -311,8 +311,8 @@ float Percentile(float* begin, float* end, double q) {
   return out;
 }
 
-// Around a measured blob: kAround samples on its ellipse grown by `gap` px, (a + gap, b + gap)
-// at angles 2πj/kAround; false if one is outside the frame.
+// Around a measured blob: kAround points on its ellipse grown by `gap` px, (a + gap, b + gap) at
+// angles 2πj/kAround; false if one is outside the frame.
 constexpr int kAround = 32;
 const std::array<double, 2 * kAround>& AroundUnit() {  // cos, then sin, of the angles
   static const auto u = [] {
@@ -323,18 +323,16 @@ const std::array<double, 2 * kAround>& AroundUnit() {  // cos, then sin, of the 
   return u;
 }
 
-template <typename T>
-bool SampleAround(const ImageView<T>& im, const Target& t, double gap, float* out) {
+bool AroundPoints(const Target& t, double gap, int width, int height, double* x, double* y) {
+  const double ra = t.a + gap, rb = t.b + gap;  // a >= b: the circle of radius ra holds the ellipse
+  if (t.x - ra < 0 || t.y - ra < 0 || t.x + ra > width - 1 || t.y + ra > height - 1) return false;
   const auto& unit = AroundUnit();
   const double c = std::cos(t.angle_rad), s = std::sin(t.angle_rad);
-  for (int j = 0; j < kAround; j += 4) {
-    double x[4], y[4];
-    for (int k = 0; k < 4; ++k) {
-      const double u = (t.a + gap) * unit[j + k], v = (t.b + gap) * unit[kAround + j + k];
-      x[k] = t.x + c * u - s * v, y[k] = t.y + s * u + c * v;
-      if (!(x[k] >= 0 && y[k] >= 0 && x[k] <= im.width - 1 && y[k] <= im.height - 1)) return false;
-    }
-    Sample4(im, x, y, out + j);
+  const double cu = c * ra, su = s * ra, cv = c * rb, sv = s * rb;
+  for (int j = 0; j < kAround / 2; ++j) {  // the point half a turn on is the mirror image
+    const double dx = cu * unit[j] - sv * unit[kAround + j], dy = su * unit[j] + cv * unit[kAround + j];
+    x[j] = t.x + dx, y[j] = t.y + dy;
+    x[j + kAround / 2] = t.x - dx, y[j + kAround / 2] = t.y - dy;
   }
   return true;
 }
@@ -346,10 +344,14 @@ bool SampleAround(const ImageView<T>& im, const Target& t, double gap, float* ou
 // Rendered frames: the worst eighth of fully visible targets ≥ −1.6σ, of cut ring segments ≤ −3.8σ.
 template <typename T>
 bool NextToOccluder(const ImageView<T>& im, const Target& t, double gap, double sigma) {
-  float v[kAround];
-  if (!SampleAround(im, t, gap, v)) return false;  // at the frame border: not known
-  for (int j = 0; j < kAround; j += 4)
-    if (v[j] + v[j + 1] + v[j + 2] + v[j + 3] < 4 * (t.background - 3 * sigma)) return true;
+  double x[kAround], y[kAround];
+  if (!AroundPoints(t, gap, im.width, im.height, x, y)) return false;  // at the frame border: not known
+  const double dark = 4 * (t.background - 3 * sigma);
+  for (int j = 0; j < kAround; j += 4) {  // the nearest pixels: a mean over 4 needs no interpolation
+    int sum = 0;
+    for (int k = j; k < j + 4; ++k) sum += im(static_cast<int>(x[k] + 0.5), static_cast<int>(y[k] + 0.5));
+    if (sum < dark) return true;
+  }
   return false;
 }
 
@@ -362,8 +364,10 @@ bool NextToOccluder(const ImageView<T>& im, const Target& t, double gap, double 
 template <typename T>
 bool SkirtAsymmetric(const ImageView<T>& im, const Target& t, double sigma) {
   constexpr double kGapPx = 1.0, kMaxOdd = 0.03;
+  double x[kAround], y[kAround];
+  if (!AroundPoints(t, kGapPx, im.width, im.height, x, y)) return false;
   float v[kAround];
-  if (!SampleAround(im, t, kGapPx, v)) return false;
+  for (int j = 0; j < kAround; j += 4) Sample4(im, x + j, y + j, v + j);
   const auto& unit = AroundUnit();
   double power = 0;
   for (const int m : {3, 5}) {
@@ -836,16 +840,13 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   const int wx0 = c.x0 - 1, wy0 = c.y0 - 1;
   const int ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;
   blob_mask_.assign(static_cast<std::size_t>(ww) * wh, 0);
-  double peak = 0;
+  int peak_dn = 0;  // integer max over the runs: vectorises
   for (int k = 0; k < c.run_count; ++k) {
     const Run& r = runs_[order_[c.run_begin + k]];
     const T* row = im.data + r.y * im.stride;
-    std::uint8_t* m = blob_mask_.data() + (r.y - wy0) * ww - wx0;
-    for (int x = r.x0; x <= r.x1; ++x) {
-      m[x] = 1;
-      peak = std::max(peak, double(row[x]));
-    }
+    for (int x = r.x0; x <= r.x1; ++x) peak_dn = std::max(peak_dn, static_cast<int>(row[x]));
   }
+  const double peak = peak_dn;
   const double bg = BackgroundAt(0.5 * (c.x0 + c.x1), 0.5 * (c.y0 + c.y1));
   const double half = bg + 0.5 * (peak - bg);
   // Half-maximum set (mask value 2) and its moments.
@@ -1179,7 +1180,7 @@ double Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     t.x = ellipse_x;
     t.y = ellipse_y;
   }
-  return std::hypot(w.x - ellipse_x, w.y - ellipse_y);
+  return std::sqrt((w.x - ellipse_x) * (w.x - ellipse_x) + (w.y - ellipse_y) * (w.y - ellipse_y));
 }
 
 // Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the
