@@ -346,11 +346,12 @@ template <typename T>
 bool NextToOccluder(const ImageView<T>& im, const Target& t, double gap, double sigma) {
   double x[kAround], y[kAround];
   if (!AroundPoints(t, gap, im.width, im.height, x, y)) return false;  // at the frame border: not known
-  const double dark = 4 * (t.background - 3 * sigma);
-  for (int j = 0; j < kAround; j += 4) {  // the nearest pixels: a mean over 4 needs no interpolation
-    int sum = 0;
-    for (int k = j; k < j + 4; ++k) sum += im(static_cast<int>(x[k] + 0.5), static_cast<int>(y[k] + 0.5));
-    if (sum < dark) return true;
+  // Bilinear: the nearest pixels alone (4 per eighth, some shared) rejected a clean dot on a
+  // cluster of noise (1 in 10⁵ fully visible targets).
+  float v[4];
+  for (int j = 0; j < kAround; j += 4) {
+    Sample4(im, x + j, y + j, v);
+    if (v[0] + v[1] + v[2] + v[3] < 4 * (t.background - 3 * sigma)) return true;
   }
   return false;
 }
