@@ -169,37 +169,67 @@ struct Affine {
     return u * u + v * v;
   }
   double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
-  // The pixels [*x0, *x1] of row y with Rho2 <= r2, clipped to 0..width−1; false if none.
-  // Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx.
-  bool RowSpan(int y, double r2, int width, int* x0, int* x1) const {
-    const double dy = y - cy;
-    const double alpha = i00 * i00 + i10 * i10, beta = (i00 * i01 + i10 * i11) * dy;
-    const double gamma = (i01 * i01 + i11 * i11) * dy * dy;
-    const double disc = beta * beta - alpha * (gamma - r2);
-    if (!(disc >= 0)) return false;
-    const double root = std::sqrt(disc);
-    *x0 = std::max(0, static_cast<int>(std::ceil(cx + (-beta - root) / alpha)));
-    *x1 = std::min(width - 1, static_cast<int>(std::floor(cx + (-beta + root) / alpha)));
-    return *x0 <= *x1;
-  }
 };
 
-// The k-th smallest (0-based) of n <= 65535 values, decided bit by bit from the top: the largest t with
-// fewer than k + 1 values below it. Branch-free inner loops; a quickselect on noisy samples
-// mispredicts about every other comparison, which cost most of the background's time.
-inline int SelectKth(const std::uint16_t* v, int n, int k) {
-  unsigned all_or = 0, all_and = 0xffff;
-  for (int i = 0; i < n; ++i) all_or |= v[i], all_and &= v[i];
-  const unsigned differ = all_or ^ all_and;  // above its top bit all values agree
-  const int top = differ ? 31 - __builtin_clz(differ) : -1;
-  unsigned ans = top < 0 ? all_and : all_and & ~((2u << top) - 1);
-  for (int b = top; b >= 0; --b) {
-    const std::uint16_t t = static_cast<std::uint16_t>(ans | (1u << b));
-    std::uint16_t below = 0;  // n <= 65535 values: 16-bit lanes vectorise 8 at a time
-    for (int i = 0; i < n; ++i) below += v[i] < t;
-    if (below <= k) ans = t;
+// The pixels [*x0, *x1] of row y with Rho2 <= r2 of an Affine, clipped to 0..width−1; false if
+// none. Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx, so the bounds are
+// cx + (−β ∓ √(β² − α(γ − r2)))/α rounded inwards.
+class RowSpans {
+ public:
+  explicit RowSpans(const Affine& a)
+      : cx_(a.cx), cy_(a.cy), alpha_(a.i00 * a.i00 + a.i10 * a.i10), inv_alpha_(1 / alpha_),
+        beta_(a.i00 * a.i01 + a.i10 * a.i11), gamma_(a.i01 * a.i01 + a.i11 * a.i11) {}
+  bool operator()(int y, double r2, int width, int* x0, int* x1) const {
+    const double dy = y - cy_;
+    const double beta = beta_ * dy, gamma = gamma_ * dy * dy;
+    const double disc = beta * beta - alpha_ * (gamma - r2);
+    if (!(disc >= 0)) return false;
+    const double root = std::sqrt(disc);
+    *x0 = std::max(0, Round<true>(-beta - root));
+    *x1 = std::min(width - 1, Round<false>(-beta + root));
+    return *x0 <= *x1;
   }
-  return static_cast<int>(ans);
+
+ private:
+  // ⌈cx + s/α⌉ (up) or ⌊cx + s/α⌋ exactly as with the division, without dividing per row:
+  // below 1e6 px cx + s·(1/α) is within 1e-9 px of cx + s/α (a few ulps), so its integer part
+  // decides unless it lies within kDoubt of an integer; then the division is done.
+  template <bool up>
+  int Round(double s) const {
+    constexpr double kDoubt = 1e-7;
+    const double v = cx_ + s * inv_alpha_;
+    if (std::abs(v) < 1e6) {
+      const int i = static_cast<int>(v) - (static_cast<int>(v) > v);  // ⌊v⌋
+      const double f = v - i;  // exact
+      if (f > kDoubt && f < 1 - kDoubt) return up ? i + 1 : i;
+    }
+    const double exact = cx_ + s / alpha_;
+    return static_cast<int>(up ? std::ceil(exact) : std::floor(exact));
+  }
+  double cx_, cy_, alpha_, inv_alpha_, beta_, gamma_;
+};
+
+// The k-th smallest (0-based) of n < 2^bits unsigned integer keys, decided bit by bit from the
+// top: the largest t with at most k keys below it; above the keys' highest differing bit all
+// agree. Branch-free inner loops: a quickselect on noisy samples mispredicts about every other
+// comparison, which cost most of the background's time. (Splitting the keys on each bit and
+// keeping the side holding rank k was slower on the ring profiles: 0.59 against 0.45 µs a call.)
+// Bits below `lowest` are left 0.
+template <typename Key>
+inline Key SelectKey(const Key* key, int n, int k, int lowest = 0) {
+  Key all_or = 0, all_and = static_cast<Key>(~Key{0});
+  for (int i = 0; i < n; ++i) all_or |= key[i], all_and &= key[i];
+  const Key differ = all_or ^ all_and;
+  if (differ == 0) return all_and;
+  const int top = 31 - __builtin_clz(differ);
+  Key ans = static_cast<Key>(all_and & ~((std::uint64_t{2} << top) - 1));
+  for (int b = top; b >= lowest; --b) {
+    const Key t = static_cast<Key>(ans | (Key{1} << b));
+    Key below = 0;  // in the keys' width: 16-bit lanes vectorise 8 at a time
+    for (int i = 0; i < n; ++i) below += key[i] < t;
+    if (static_cast<int>(below) <= k) ans = t;
+  }
+  return ans;
 }
 
 #ifdef __SSE2__
@@ -281,30 +311,29 @@ inline int Wrap(int j, int n) { return j < n ? j : j - n; }
 // Rank of the median as Percentile(·, 0.5) takes it.
 inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
 
-// The element of rank round(q·(n − 1)), exactly as nth_element finds it, but decided bit by bit
-// like SelectKth on order-preserving integer keys of the floats (nth_element's mispredictions
-// cost ring reading a third of its time). Overwrites the range with the keys.
+// The element of rank round(q·(n − 1)), exactly as nth_element finds it, selected on
+// order-preserving integer keys of the floats (nth_element's mispredictions cost ring reading a
+// third of its time). The top 16 bits of the keys (sign, exponent, 7 bits of mantissa) are decided
+// over all keys, the rest only over the few keys that share them: 0.37 against 0.54 µs a call on
+// the ring profiles of the samples. Overwrites the range.
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
   const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
   std::uint32_t* key = reinterpret_cast<std::uint32_t*>(begin);
-  std::uint32_t all_or = 0, all_and = ~0u;
   for (int i = 0; i < n; ++i) {
     std::uint32_t b;
     std::memcpy(&b, begin + i, 4);
-    b = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
-    key[i] = b;
-    all_or |= b, all_and &= b;
+    key[i] = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
   }
-  const std::uint32_t differ = all_or ^ all_and;  // above its top bit all keys agree
-  const int top = differ ? 31 - __builtin_clz(differ) : -1;
-  std::uint32_t ans = top < 0 ? all_and : top == 31 ? 0 : all_and & ~((2u << top) - 1);
-  for (int b = top; b >= 0; --b) {
-    const std::uint32_t t = ans | (1u << b);
-    int below = 0;
-    for (int i = 0; i < n; ++i) below += key[i] < t;
-    if (below <= k) ans = t;
+  const std::uint32_t hi = SelectKey(key, n, k, 16) >> 16;
+  int m = 0, below = 0;
+  for (int i = 0; i < n; ++i) {  // keys with other top bits are all below or all above rank k
+    const std::uint32_t v = key[i];
+    below += (v >> 16) < hi;
+    key[m] = v;
+    m += (v >> 16) == hi;
   }
+  std::uint32_t ans = SelectKey(key, m, k - below);
   ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
   float out;
   std::memcpy(&out, &ans, 4);
@@ -479,10 +508,15 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   }
   DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
-    if (Centroid(image, &c) > options_.max_centre_shift_px) {
+    // Something bright in the window (a neighbour's ring reaching in, a cable tie) pulls the
+    // centroid off the conic centre: up to 0.33 px for a target half behind a raised one, whose
+    // conic centre is then right (≤ 0.01 px); beyond 1 px (cable ties: 1.2–1.5 px) neither is.
+    const double ellipse_x = c.t.x, ellipse_y = c.t.y, shift = Centroid(image, &c);
+    if (shift > 1.0) {
       ++s.rejected_context;
       continue;
     }
+    if (shift > options_.max_centre_shift_px) c.t.x = ellipse_x, c.t.y = ellipse_y;
     if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
     result_.targets.push_back(c.t);
     if (c.t.id >= 0) ++s.coded;
@@ -497,9 +531,10 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
 // 2000 rendered frames before this test):
 // - A raised target in front hides part of the ring behind its sticker, dark like a 0 sector.
 //   To flip a 1 unseen the sticker (to 3r coded, 2r plain, as rendered) must cover a sector's
-//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. Which of
-//   the two is in front is not known: both lose their IDs. (On the samples neighbours' rings
-//   come closer than 3r without overlapping.)
+//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. The ring
+//   keeps its ID only if the image shows it in front of every such target (InFront); else
+//   (behind, or not known) it loses it. (On the samples neighbours' rings come closer than 3r
+//   without overlapping.)
 // - Something bright across a 0 sector (a cable tie, a glint) makes it a 1. Such things go on
 //   beyond the ring: a 1 sector that is still bright at kBeyondRho, where no other target's
 //   pattern explains it, is not trusted.
@@ -518,12 +553,28 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
       if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
       const Affine other(o.t);
-      doubtful = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
-      for (int k = 0; k < kRim && !doubtful; ++k) {
+      bool reaches = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
+      for (int k = 0; k < kRim && !reaches; ++k) {
         double x, y;
         other.Map(o.t.coded ? kRingOuter : kPlainGround, std::cos(2 * kPi * k / kRim), std::sin(2 * kPi * k / kRim), &x, &y);
-        doubtful = aff.Rho(x, y) < kHiddenRho;
+        reaches = aff.Rho(x, y) < kHiddenRho;
       }
+      // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
+      // flipped: partly covered, the rest shows the true bit and the consistency test fails.
+      const double extent_rho = (o.t.coded ? kRingOuter : kPlainGround) + 1.0 / o.t.b;
+      bool covers = false;
+      for (int k = 0; k < N && reaches && !covers; ++k) {
+        covers = true;
+        for (int i = 2; i < NS - 2 && covers; ++i) {
+          const int j = Wrap(c.phase + NS * k + i, NA);
+          for (const double rho : {2.25, 2.5, 2.75}) {
+            double x, y;
+            aff.Map(rho, cos_[j], sin_[j], &x, &y);
+            covers = covers && other.Rho2(x, y) < extent_rho * extent_rho;
+          }
+        }
+      }
+      doubtful = covers && !InFront(im, c, o);
       if (doubtful) break;
     }
     for (int k = 0; k < N && !doubtful; ++k) {
@@ -546,6 +597,83 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       ++result_.summary.rings_unread;
     }
   }
+}
+
+// Whether the image shows `front` (its ring read) in front of `back` where their stickers
+// overlap. Front's pattern is known there (its dot, dark annulus and read sectors); well inside
+// them (blur) the image must match it nowhere the other way by 20 % of the ring's contrast —
+// else an occluder, a glint or back itself lies over front. Evidence that back is not in front,
+// either of:
+// - front's bright over back's dark (its annulus, a read 0 sector) is bright, at kMinShown
+//   pixels and at 3 of 4 such pixels (a glint or a third object covers few);
+// - kMinSplit radial segments across back's ring (ρ 2..3) hold both front's bright and front's
+//   dark: were back in front, each would lie in one of its sectors, all bright or all dark,
+//   whatever its code.
+template <typename T>
+bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Candidate& back) const {
+  constexpr int kMinShown = 4, kMinSplit = 8;
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  // +1 well inside a bright part of x's pattern, −1 well inside a dark part, 0 elsewhere.
+  const auto pattern = [&](const Candidate& x, const Affine& ax, double px, double py, double* rho_out = nullptr) {
+    const double margin = std::max(0.15, 1.2 / x.t.b);  // ρ units: 1.2 px or more from an edge
+    const double dx = px - ax.cx, dy = py - ax.cy;
+    const double u = ax.i00 * dx + ax.i01 * dy, v = ax.i10 * dx + ax.i11 * dy;
+    const double rho = std::sqrt(u * u + v * v);
+    if (rho_out) *rho_out = rho;
+    if (rho < 1 - margin) return 1;
+    if (rho > 1 + margin && rho < 2 - margin) return -1;
+    if (!x.read || rho < 2 + margin || rho > kRingOuter - margin) return 0;
+    // (u, v) = ρ (cos φ, −sin φ); sample j is at φ = 2π (j + ½) / NA and sector k holds samples
+    // phase + NS k .. + NS − 1, so q below is NS k + (position in the sector, 0..NS).
+    double q = std::atan2(-v, u) / (2 * kPi) * NA - x.phase;
+    q -= std::floor(q / NA) * NA;
+    const int k = std::min(static_cast<int>(q / NS), N - 1);
+    const double w = q - NS * k;
+    if (w < 2 || w > NS - 2) return 0;  // the core, samples 2..NS − 3 as in Decode
+    return ((x.word >> k) & 1) ? 1 : -1;
+  };
+  const Affine af(front.t), ab(back.t);
+  const double back_outer = back.t.coded ? kRingOuter : kPlainGround;
+  const double ef = kRingOuter * front.t.a, eb = back_outer * back.t.a;
+  const int x0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.x - ef, back.t.x - eb))));
+  const int y0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.y - ef, back.t.y - eb))));
+  const int x1 = std::min(im.width - 1, static_cast<int>(std::min(front.t.x + ef, back.t.x + eb)));
+  const int y1 = std::min(im.height - 1, static_cast<int>(std::min(front.t.y + ef, back.t.y + eb)));
+  const double thr_f = front.ring_mid, margin_f = 0.2 * front.ring_contrast;
+  const double thr_b = back.read ? back.ring_mid : back.half_level;
+  int shown = 0, hidden = 0;
+  for (int y = y0; y <= y1; ++y)
+    for (int x = x0; x <= x1; ++x) {
+      double rho_b;
+      const int pf = pattern(front, af, x, y);
+      if (pf == 0) continue;
+      const int pb = pattern(back, ab, x, y, &rho_b);
+      if (rho_b >= back_outer) continue;
+      const double v = im.data[static_cast<std::ptrdiff_t>(y) * im.stride + x];
+      if (pf > 0 ? v < thr_f - margin_f : v > thr_f + margin_f) return false;
+      if (pb != -pf) continue;
+      if (pf < 0 && v > thr_b) return false;
+      if (pf > 0) ++(v > thr_f ? shown : hidden);
+    }
+  if (shown >= kMinShown && shown >= 3 * hidden) return true;
+  if (!back.t.coded) return false;
+  const double m = std::max(0.15, 1.2 / back.t.b), step = 0.5 / back.t.b;
+  // Dark, but not an occluder (darker than the background, Decode).
+  const double occluded = front.t.background - std::max(4.0 * result_.summary.noise_sigma, 0.03 * front.ring_contrast);
+  int split = 0;
+  for (int j = 0; j < NA && split < kMinSplit; ++j) {
+    bool bright = false, dark = false;
+    for (double rho = 2 + m; rho <= kRingOuter - m; rho += step) {
+      double x, y;
+      ab.Map(rho, cos_[j], sin_[j], &x, &y);
+      if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1) continue;
+      const double v = Sample(im, x, y);
+      bright = bright || v > thr_f + margin_f;
+      dark = dark || (v < thr_f - margin_f && v > occluded && pattern(front, af, x, y) < 0);
+    }
+    split += bright && dark;
+  }
+  return split >= kMinSplit;
 }
 
 // Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
@@ -632,7 +760,7 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
 // cell), then a 3x3 median over cells so that a cell filled by one large target still gets
 // the background around it. Noise σ: the median over cells of 1.4826·MAD. Samples are
-// integers, so the medians are found bit by bit (SelectKth), without quickselect's branches.
+// integers, so the medians are found bit by bit (SelectKey), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -643,7 +771,8 @@ void Detector::Background(const ImageView<T>& im) {
   grid_med_.resize(grid_w_ * grid_h_);
   noise_.resize(grid_w_ * grid_h_);
   cell_samples_.resize((cell / step + 1) * (cell / step + 1));
-  std::uint16_t* v = cell_samples_.data();
+  // Samples in the pixels' width: 8-bit keys are counted 16 at a time (n <= 15² < 256 per cell).
+  T* v = reinterpret_cast<T*>(cell_samples_.data());
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
@@ -651,18 +780,19 @@ void Detector::Background(const ImageView<T>& im) {
       for (int y = gy * cell + step / 2; y < y1; y += step)
         for (int x = gx * cell + step / 2; x < x1; x += step) v[n++] = im(x, y);
       if (n == 0) v[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
-      const int med = SelectKth(v, n, MedianRank(n));
-      for (int k = 0; k < n; ++k) v[k] = static_cast<std::uint16_t>(std::abs(v[k] - med));
+      const int med = SelectKey(v, n, MedianRank(n));
+      for (int k = 0; k < n; ++k) v[k] = static_cast<T>(std::abs(v[k] - med));
       grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
-      noise_[gy * grid_w_ + gx] = 1.4826f * SelectKth(v, n, MedianRank(n));
+      noise_[gy * grid_w_ + gx] = 1.4826f * SelectKey(v, n, MedianRank(n));
     }
   }
+  std::uint16_t* g = cell_samples_.data();
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
       int n = 0;
       for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
-        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) v[n++] = grid_med_[j * grid_w_ + i];
-      grid_bg_[gy * grid_w_ + gx] = SelectKth(v, n, MedianRank(n));
+        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) g[n++] = grid_med_[j * grid_w_ + i];
+      grid_bg_[gy * grid_w_ + gx] = SelectKey(g, n, MedianRank(n));
     }
   }
   for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
@@ -737,37 +867,43 @@ void Detector::Segment(const ImageView<T>& im) {
     const T* row = im.data + y * im.stride;
     const T* thr = thr_row.data();
     const int cur_begin = static_cast<int>(runs_.size());
-    int run_x0 = -1;  // start of a run still open at the block's start
-    for (int x = 0; x < W; x += 64) {
-      if (run_x0 < 0 && x + 128 <= W &&
-          AllAtMost<128>(row + x, std::min(block_min_[x / 64], block_min_[x / 64 + 1]))) {
-        x += 64;  // two dark blocks in one test
-        continue;
-      }
-      if (run_x0 < 0 && x + 64 <= W && AllAtMost<64>(row + x, block_min_[x / 64])) continue;
-      block_thresholds(x / 64);
-      std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
-      if (run_x0 < 0 && m == 0) continue;
-      // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.
-      for (;;) {
-        if (run_x0 < 0) {
-          if (m == 0) break;
-          const int s = __builtin_ctzll(m);
-          run_x0 = x + s;
-          m |= (std::uint64_t{1} << s) - 1;  // fill below s: the run's end is the first 0 of m
-        }
-        if (m == ~std::uint64_t{0}) break;  // runs on into the next block
-        const int e = __builtin_ctzll(~m);
-        runs_.push_back({y, run_x0, x + e - 1});
-        parent_.push_back(static_cast<int>(parent_.size()));
-        run_x0 = -1;
-        m &= ~std::uint64_t{0} << e;
-      }
-    }
-    if (run_x0 >= 0) {
-      runs_.push_back({y, run_x0, W - 1});
+    // Which blocks have a pixel above their lowest threshold is found 64 blocks at a time without
+    // branches (a branch per block mispredicted at each target); only those blocks are compared
+    // pixel by pixel. A run open at a block's end stops there if the next block is dark.
+    int run_x0 = -1, run_end = 0;  // a run from run_x0 still open at run_end, a block's end
+    const auto close_run = [&](int x1) {
+      runs_.push_back({y, run_x0, x1});
       parent_.push_back(static_cast<int>(parent_.size()));
+      run_x0 = -1;
+    };
+    const int n_blocks = (W + 63) / 64, n_full = W / 64;
+    for (int b0 = 0; b0 < n_blocks; b0 += 64) {
+      const int nb = std::min(64, n_blocks - b0), full = std::min(nb, n_full - b0);
+      std::uint64_t live = full < nb ? std::uint64_t{1} << full : 0;  // a last, partial block
+      for (int i = 0; i < full; ++i)
+        live |= std::uint64_t{!AllAtMost<64>(row + 64 * (b0 + i), block_min_[b0 + i])} << i;
+      for (; live; live &= live - 1) {
+        const int x = 64 * (b0 + __builtin_ctzll(live));
+        if (run_x0 >= 0 && x != run_end) close_run(run_end - 1);
+        block_thresholds(x / 64);
+        std::uint64_t m = AboveMask(row + x, thr + x, std::min(64, W - x));
+        // Runs are the 1-stretches of m; one open at bit 0 continues the previous block's.
+        for (;;) {
+          if (run_x0 < 0) {
+            if (m == 0) break;
+            const int s = __builtin_ctzll(m);
+            run_x0 = x + s;
+            m |= (std::uint64_t{1} << s) - 1;  // fill below s: the run's end is the first 0 of m
+          }
+          if (m == ~std::uint64_t{0}) break;  // runs on into the next block
+          const int e = __builtin_ctzll(~m);
+          close_run(x + e - 1);
+          m &= ~std::uint64_t{0} << e;
+        }
+        run_end = x + 64;
+      }
     }
+    if (run_x0 >= 0) close_run(run_end - 1);
     const int cur_end = static_cast<int>(runs_.size());
     // 8-connected: runs touch if their x ranges overlap after growing one of them by 1.
     int p = prev_begin;
@@ -850,20 +986,22 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
   const double peak = peak_dn;
   const double bg = BackgroundAt(0.5 * (c.x0 + c.x1), 0.5 * (c.y0 + c.y1));
   const double half = bg + 0.5 * (peak - bg);
-  // Half-maximum set (mask value 2) and its moments.
-  double n = 0, sx = 0, sy = 0;
+  // Half-maximum set (mask value 2) and its moments; a pixel is >= half iff it is >= ceil(half).
+  const int half_px = static_cast<int>(std::ceil(half));
+  std::int64_t n_px = 0, sx_px = 0, sy_px = 0;
   for (int k = 0; k < c.run_count; ++k) {  // over the component's runs, not its bounding box
     const Run& r = runs_[order_[c.run_begin + k]];
     const T* row = im.data + r.y * im.stride;
     std::uint8_t* m = blob_mask_.data() + (r.y - wy0) * ww - wx0;
     for (int x = r.x0; x <= r.x1; ++x)
-      if (row[x] >= half) {
+      if (row[x] >= half_px) {
         m[x] = 2;
-        n += 1;
-        sx += x - wx0;
-        sy += r.y - wy0;
+        ++n_px;
+        sx_px += x - wx0;
+        sy_px += r.y - wy0;
       }
   }
+  const double n = static_cast<double>(n_px), sx = static_cast<double>(sx_px), sy = static_cast<double>(sy_px);
   const double r_min = options_.min_radius_px;
   if (n < kPi * r_min * r_min) {
     ++s.rejected_size;
@@ -1012,6 +1150,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
   const auto in_frame = [&](double x, double y) { return x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1; };
   int m = 0;
+  float brightest = -std::numeric_limits<float>::infinity();
   for (int j = 0; j < NA; j += 4) {  // NA = 8N; points outside the frame are sampled at (0, 0) and dropped
     double x[4], y[4];
     bool ok[4];
@@ -1023,12 +1162,14 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     float v[4];
     Sample4(im, x, y, v);
     for (int k = 0; k < 4; ++k)
-      if (ok[k]) samples_[m++] = prof[j + k] = v[k];
+      if (ok[k]) brightest = std::max(brightest, samples_[m++] = prof[j + k] = v[k]);
   }
   if (m < NA / 4) return;
-  const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
   const double dot = t.peak - t.background;
-  if (!(dot > 0) || ring_hi - t.background < options_.min_ring_contrast * dot) return;
+  // No ring if even the brightest sample is too dark (most plain dots): no percentile needed.
+  if (!(dot > 0) || brightest - t.background < options_.min_ring_contrast * dot) return;
+  const double ring_hi = Percentile(samples_.data(), samples_.data() + m, 0.9);
+  if (ring_hi - t.background < options_.min_ring_contrast * dot) return;
   t.coded = true;
   DetectionSummary& s = result_.summary;
   if (!options_.decode) return;
@@ -1104,6 +1245,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     return;
   }
   t.id = code;
+  cand->read = true;
   cand->phase = best_o;
   cand->word = word;
   cand->ring_contrast = contrast;
@@ -1124,25 +1266,29 @@ double Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
   Target w = t;
   for (int iter = 0; iter < 2; ++iter) {
     const Affine aff(w);
+    const RowSpans row_span(aff);
     const double ext = rho_b * w.a + 1;
     const int y0 = std::max(0, static_cast<int>(std::floor(w.y - ext)));
     const int y1 = std::min(im.height - 1, static_cast<int>(std::ceil(w.y + ext)));
     const double w2 = rho_w * rho_w, b2 = rho_b * rho_b;
-    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals; the
-    // window's are kept for the weighted sums (RowSpan's sqrt, division and rounding are most
-    // of the time here). An empty window is stored as first > last.
-    window_spans_.resize(2 * std::max(0, y1 - y0 + 1));
+    // Per row, the window ρ ≤ ρ_w and the annulus ρ_w < ρ ≤ ρ_b are pixel intervals: s[0..1] the
+    // annulus's outer bounds, s[2..3] the window, each empty as first > last. All rows' first:
+    // rows are independent, so their square roots overlap instead of waiting for each other.
+    window_spans_.resize(4 * std::max(0, y1 - y0 + 1));
     int* span = window_spans_.data();
+    for (int y = y0; y <= y1; ++y) {
+      int* s = span + 4 * (y - y0);
+      if (!row_span(y, b2, im.width, &s[0], &s[1])) {
+        s[0] = 1, s[1] = 0, s[2] = 1, s[3] = 0;  // the window, inside, is empty too
+        continue;
+      }
+      if (!row_span(y, w2, im.width, &s[2], &s[3])) s[2] = s[1] + 1, s[3] = s[1];
+    }
     std::int64_t bsum = 0, bn = 0;
     for (int y = y0; y <= y1; ++y) {
-      int ob, oe, ib, ie;
-      int* s = span + 2 * (y - y0);
-      s[0] = 1, s[1] = 0;  // empty
-      if (!aff.RowSpan(y, b2, im.width, &ob, &oe)) continue;  // the window, inside, is empty too
-      if (aff.RowSpan(y, w2, im.width, &ib, &ie))
-        s[0] = ib, s[1] = ie;
-      else
-        ib = oe + 1, ie = oe;
+      const int* s = span + 4 * (y - y0);
+      const int ob = s[0], oe = s[1], ib = s[2], ie = s[3];
+      if (ob > oe) continue;
       const T* row = im.data + y * im.stride;
       for (int x = ob; x < std::min(ib, oe + 1); ++x) bsum += row[x];
       for (int x = std::max(ob, ie + 1); x <= oe; ++x) bsum += row[x];
@@ -1154,7 +1300,7 @@ double Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     const int floor_bg = static_cast<int>(std::floor(bg));
     double sw = 0, swx = 0, swy = 0;
     for (int y = y0; y <= y1; ++y) {
-      const int ib = span[2 * (y - y0)], ie = span[2 * (y - y0) + 1];
+      const int ib = span[4 * (y - y0) + 2], ie = span[4 * (y - y0) + 3];
       if (ib > ie) continue;
       const T* row = im.data + y * im.stride;
       // 32-bit sums with x from the span's start vectorise; Σ v·dx needs 64 bits for 16-bit pixels.

@@ -33,8 +33,8 @@ struct DetectionOptions {
   double edge_rms_floor_px = 0.12; // ... but never stricter than this many px
   double occluder_gap_px = 2.5;    // a blob with something darker than the background (an occluder) this
                                    // many px outside its half-maximum ellipse may be cut: rejected (0: off)
-  double max_centre_shift_px = 0.15;  // gray-weighted centroid this far from the ellipse centre: something
-                                      // else bright in the window (a glint, a cable tie): rejected
+  double max_centre_shift_px = 0.15;  // gray-weighted centroid further from the ellipse centre: something
+                                      // else bright in the window; the ellipse centre is reported (beyond 1 px: rejected)
   double min_decode_radius_px = 2.5;  // smaller dots are not decoded (reported plain)
   double min_ring_contrast = 0.35;    // ring brightness / dot brightness to count as a ring
   bool correct_perspective = false;   // of coded targets, from the code ring's inner edge (docs/detection.md: too noisy yet)
@@ -122,6 +122,7 @@ class Detector {
     std::uint32_t word;     // the bits as read, sector 0 first
     double ring_contrast;   // DN
     double ring_mid;        // DN, between the ring's dark and bright levels
+    bool read = false;      // the ring was read (its ID may be dropped later)
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
@@ -134,6 +135,7 @@ class Detector {
   template <typename T> double Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
+  template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
   double BackgroundAt(double x, double y) const;
   int Find(int i);
 
