@@ -35,7 +35,6 @@ import numpy as np
 import photopose
 from photopose import handeye as he
 from photopose import pipeline
-from photopose import uncertainty as unc
 from photopose.io import PointSet
 from photopose_mocks import render, scenes
 
@@ -53,7 +52,7 @@ def opk_difference(a, b) -> np.ndarray:
 
 
 def angle_deg(a, b) -> float:
-    return float(np.degrees(np.linalg.norm(unc.log_so3(a.R @ b.R.T))))
+    return pipeline.correction(a, b, 0, 0).angle_deg
 
 
 def resect_true_centres(camera, field, W_from_P, sigma_px, rng):

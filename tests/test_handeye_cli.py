@@ -8,7 +8,7 @@ import pytest
 
 from conftest import run_cli
 from photopose import Pose
-from photopose import uncertainty as unc
+from photopose.pipeline import correction
 from photopose.io import PointSet, write_field, write_json, write_points
 
 scenes = pytest.importorskip("photopose_mocks.scenes")
@@ -16,7 +16,7 @@ render = pytest.importorskip("photopose_mocks.render")
 
 
 def angle_deg(a, b):
-    return float(np.degrees(np.linalg.norm(unc.log_so3(a.R @ b.R.T))))
+    return correction(a, b, 0, 0).angle_deg
 
 
 @pytest.fixture(scope="module")

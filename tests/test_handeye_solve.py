@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from photopose import Pose
+from photopose.pipeline import correction
 from photopose import handeye as he
 from photopose import uncertainty as unc
 from photopose.errors import InputError
@@ -45,7 +46,7 @@ def make_station(name, meas_P, pts, tool=None):
 
 
 def angle_deg(a, b):
-    return float(np.degrees(np.linalg.norm(unc.log_so3(a.R @ b.R.T))))
+    return correction(a, b, 0, 0).angle_deg
 
 
 def test_eq11_exact_without_noise():

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from photopose import uncertainty as unc
+from photopose.pipeline import correction
 from photopose.errors import InputError
 from photopose.io import _number, _read_table
 
@@ -113,10 +113,9 @@ def evaluate(measured: PoseTable, reference: PoseTable, measured_path: str) -> t
         ref = reference.values[ri]
         err = mean - ref
         err[3:] = _wrap_deg(err[3:])
-        mp, rp = _pose(mean), _pose(ref)
+        off = correction(_pose(mean), _pose(ref), 0, 0)
         rep = repeatability(dev) if len(rows) > 1 else None
-        results.append(PoseResult(name, len(rows), ref, mean, err, rep, dev, float(np.linalg.norm(mp.t - rp.t)),
-                                  float(np.degrees(np.linalg.norm(unc.log_so3(mp.R @ rp.R.T))))))
+        results.append(PoseResult(name, len(rows), ref, mean, err, rep, dev, off.distance_mm, off.angle_deg))
     missing = [n for n in reference.names if n not in set(measured.names)]
     if not results:
         raise InputError(measured_path, "no pose in common with the reference file")
