@@ -309,7 +309,7 @@ def budget(n_cells: int, sigma_px: float) -> None:
         return float(np.sqrt(np.mean(np.square(x))))
 
     print(f"\nD. error budget of the demo's cell (sim_cell: {BUDGET_WAYPOINTS} waypoints 0.9–1.3 m, CP1-3 180 mm apart, tracker at "
-          f"(500, -1500, 800) mm, 15 µm + 6 µm/m per coordinate; centres {sigma_px:.4f} px): attitude in deg, RMS over "
+          f"(500, -1500, 800) mm, {he.TRACKER_SIGMA_MM * 1e3:.0f} µm + {he.TRACKER_SIGMA_MM_PER_M * 1e3:.0f} µm/m per coordinate; centres {sigma_px:.4f} px): attitude in deg, RMS over "
           f"{n_cells} cells (seeds 1…) of the angle of R·R_trueᵀ")
     print(f"  {'stations':>12}{'hand-eye':>10}{'tracker only':>14}{'pred. σ':>9}{'resection':>11}{'end pose':>10}{'end p95':>9}{'cells':>7}{f'> {STUDY_DEG}°':>9}")
     n_max = BUDGET_STATIONS[-1]
