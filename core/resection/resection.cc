@@ -40,14 +40,11 @@ namespace {
 using Matrix26 = Eigen::Matrix<double, 2, 6>;
 using Normalized = Eigen::Matrix<double, Eigen::Dynamic, 2>;
 
-// Why a point does not project at a pose.
-enum class Unprojectable { kNone, kBehind, kBeyondFold };
-
-Unprojectable WhyNot(const Camera& camera, const Eigen::Vector3d& X_W, const Eigen::Matrix3d& R, const Eigen::Vector3d& C) {
+// A point in front of the camera at a pose that does not project (beyond the distortion fold).
+bool BeyondFold(const Camera& camera, const Eigen::Vector3d& X_W, const Eigen::Matrix3d& R, const Eigen::Vector3d& C) {
   const Eigen::Vector3d X = R.transpose() * (X_W - C);
-  if (!(X.z() > 0)) return Unprojectable::kBehind;
   Eigen::Vector2d p;
-  return camera.Project(X, &p) ? Unprojectable::kNone : Unprojectable::kBeyondFold;
+  return X.z() > 0 && !camera.Project(X, &p);
 }
 
 // The opencv model's residual and Jacobian (w.r.t. (C, δθ_W)) of a point, written out with
@@ -428,7 +425,7 @@ RefineResult Levenberg(const Camera& camera, const FieldPoints& world, const Ima
   if (!Evaluate(camera, world, image_px, R, C, &cost, &JtJ, &Jtr)) {
     out.in_front = false;
     for (Eigen::Index i = 0; i < world.rows() && !out.beyond_fold; ++i)
-      out.beyond_fold = WhyNot(camera, world.row(i).transpose(), R, C) == Unprojectable::kBeyondFold;
+      out.beyond_fold = BeyondFold(camera, world.row(i).transpose(), R, C);
     out.cost = HUGE_VAL;
     return out;
   }
@@ -943,8 +940,8 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
   for (size_t k = 0; k < corr.detection.size(); ++k) {
     (is_inlier[k] ? res.used_ids : res.outlier_ids).push_back(solver.ids[k]);
     if (!is_inlier[k])
-      sum.n_beyond_fold += WhyNot(camera, solver.world.row(k).transpose(), refined.world_from_camera.R,
-                                  refined.world_from_camera.t) == Unprojectable::kBeyondFold;
+      sum.n_beyond_fold += BeyondFold(camera, solver.world.row(k).transpose(), refined.world_from_camera.R,
+                                      refined.world_from_camera.t);
   }
   const std::string fold_note =
       sum.n_beyond_fold > 0 ? internal::Concat("; ", sum.n_beyond_fold, " matched target(s) lie beyond the lens "
