@@ -790,8 +790,7 @@ ResectionResult Resect(const Eigen::Ref<const Eigen::Matrix<int64_t, Eigen::Dyna
 
   // Plain dots: project the field's unused targets at a pose and accept unique, mutual nearest
   // matches. Returns how many were added.
-  std::vector<bool> detection_used(ids.size(), false);
-  for (int d : corr.detection) detection_used[d] = true;
+  std::vector<bool> detection_used(ids.size(), false);  // plain dots matched by an earlier call
   auto match_plain = [&](const Pose& pose) {
     const Eigen::Matrix3d Rt = pose.R.transpose();
     std::vector<int> cand_field;
