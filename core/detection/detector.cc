@@ -511,12 +511,11 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
     // Something bright in the window (a neighbour's ring reaching in, a cable tie) pulls the
     // centroid off the conic centre: up to 0.33 px for a target half behind a raised one, whose
     // conic centre is then right (≤ 0.01 px); beyond 1 px (cable ties: 1.2–1.5 px) neither is.
-    const double ellipse_x = c.t.x, ellipse_y = c.t.y, shift = Centroid(image, &c);
-    if (shift > 1.0) {
+    // Centroid reports the conic centre when the shift exceeds max_centre_shift_px.
+    if (Centroid(image, &c) > 1.0) {
       ++s.rejected_context;
       continue;
     }
-    if (shift > options_.max_centre_shift_px) c.t.x = ellipse_x, c.t.y = ellipse_y;
     if (options_.correct_perspective && c.t.id >= 0) CorrectPerspective(image, &c);
     result_.targets.push_back(c.t);
     if (c.t.id >= 0) ++s.coded;
@@ -1268,7 +1267,8 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
 // (the middle of the dark annulus of a coded target) or, for a plain dot, a window that also
 // takes in the blur tail; b is the mean of the annulus just outside the window. Twice, the
 // window re-centred on the previous estimate. Returns the centroid's distance from the ellipse
-// centre: for a blurred disk both are its centre (≤ 0.035 px on rendered frames and samples).
+// centre: for a blurred disk both are its centre (≤ 0.035 px on rendered frames and samples);
+// further than max_centre_shift_px, the ellipse centre is kept even with centre_method "centroid".
 template <typename T>
 double Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
@@ -1332,14 +1332,15 @@ double Detector::Centroid(const ImageView<T>& im, Candidate* cand) {
     w.y = swy / sw;
     t.background = bg;
   }
-  if (options_.centre_method == "centroid") {
+  const double shift = std::sqrt((w.x - ellipse_x) * (w.x - ellipse_x) + (w.y - ellipse_y) * (w.y - ellipse_y));
+  if (options_.centre_method == "centroid" && !(shift > options_.max_centre_shift_px)) {
     t.x = w.x;
     t.y = w.y;
   } else {
     t.x = ellipse_x;
     t.y = ellipse_y;
   }
-  return std::sqrt((w.x - ellipse_x) * (w.x - ellipse_x) + (w.y - ellipse_y) * (w.y - ellipse_y));
+  return shift;
 }
 
 // Under perspective the image of a circle of radius ρ·r is an ellipse whose centre is off the
