@@ -540,7 +540,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
 //   gives another valid code.
 template <typename T>
 void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
-  constexpr int kRim = 32;
+  const auto& unit = AroundUnit();  // kAround directions around the other target's sticker
   constexpr double kHiddenRho = 2.4, kBeyondRho = 3.3;
   const int N = options_.bits, NS = 8, NA = N * NS;
   for (Candidate& c : cands_) {
@@ -554,9 +554,9 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
       const Affine other(o.t);
       bool reaches = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
-      for (int k = 0; k < kRim && !reaches; ++k) {
+      for (int k = 0; k < kAround && !reaches; ++k) {
         double x, y;
-        other.Map(o.t.coded ? kRingOuter : kPlainGround, std::cos(2 * kPi * k / kRim), std::sin(2 * kPi * k / kRim), &x, &y);
+        other.Map(o.t.coded ? kRingOuter : kPlainGround, unit[k], unit[kAround + k], &x, &y);
         reaches = aff.Rho(x, y) < kHiddenRho;
       }
       // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
