@@ -80,7 +80,13 @@ constexpr double kMinMomentFill = 0.95;
 constexpr double kRingOuter = 3.0;
 constexpr double kPlainGround = 2.0;
 
-// Bilinear interpolation; the caller keeps (x, y) inside [0, w-1] x [0, h-1].
+// Whether (x, y) is inside [0, w-1] x [0, h-1], where Sample may be called.
+template <typename T>
+inline bool InFrame(const ImageView<T>& im, double x, double y) {
+  return x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1;
+}
+
+// Bilinear interpolation; the caller keeps (x, y) inside [0, w-1] x [0, h-1] (InFrame).
 template <typename T>
 inline float Sample(const ImageView<T>& im, double x, double y) {
   const int x0 = std::min(static_cast<int>(x), im.width - 2);
@@ -584,7 +590,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
         const int j = Wrap(c.phase + NS * k + i, NA);
         double x, y;
         aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
-        if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1 || Sample(im, x, y) <= c.ring_mid) continue;
+        if (!InFrame(im, x, y) || Sample(im, x, y) <= c.ring_mid) continue;
         bool explained = false;
         for (const Candidate& o : cands_) {
           if (&o == &c || std::abs(o.t.x - x) > kRingOuter * o.t.a || std::abs(o.t.y - y) > kRingOuter * o.t.a) continue;
@@ -677,7 +683,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
     for (double rho = 2 + m; rho <= kRingOuter - m; rho += step) {
       double x, y;
       ab.Map(rho, cos_[j], sin_[j], &x, &y);
-      if (x < 0 || y < 0 || x > im.width - 1 || y > im.height - 1) continue;
+      if (!InFrame(im, x, y)) continue;
       const double v = Sample(im, x, y);
       bright = bright || v > thr_f + margin_f;
       dark = dark || (v < thr_f - margin_f && v > occluded && pattern(front, af, x, y) < 0);
@@ -1159,7 +1165,6 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   // to the dot's own brightness (same retro-reflective material).
   float* prof = ring_.data() + NA;
   samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
-  const auto in_frame = [&](double x, double y) { return x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1; };
   int m = 0;
   float brightest = -std::numeric_limits<float>::infinity();
   for (int j = 0; j < NA; j += 4) {  // NA = 8N; points outside the frame are sampled at (0, 0) and dropped
@@ -1167,7 +1172,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     bool ok[4];
     for (int k = 0; k < 4; ++k) {
       aff.Map(kRho[1], cos_[j + k], sin_[j + k], &x[k], &y[k]);
-      ok[k] = inside || in_frame(x[k], y[k]);
+      ok[k] = inside || InFrame(im, x[k], y[k]);
       if (!ok[k]) x[k] = y[k] = 0;
     }
     float v[4];
@@ -1193,7 +1198,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   for (int j = 0; j < NA; ++j) {
     double x[4], y[4];
     for (int k = 0; k < 4; ++k) aff.Map(kRho[kRest[k]], cos_[j], sin_[j], &x[k], &y[k]);
-    const bool out_ok = outside_in || in_frame(x[3], y[3]);  // the outside may leave the frame
+    const bool out_ok = outside_in || InFrame(im, x[3], y[3]);  // the outside may leave the frame
     if (!out_ok) x[3] = y[3] = 0;
     float v[4];
     Sample4(im, x, y, v);
@@ -1382,7 +1387,7 @@ void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
       aff.Map(2.5, cp, sp, &x, &y);
       const double hi = Sample(im, x, y);
       aff.Map(3.5, cp, sp, &x, &y);
-      const bool out_in = x >= 0 && y >= 0 && x <= im.width - 1 && y <= im.height - 1;
+      const bool out_in = InFrame(im, x, y);
       const double out = out_in ? Sample(im, x, y) : hi;
       if (hi - lo >= 0.5 * cand->ring_contrast) {
         const double t2 = crossing(cp, sp, 1.5, 2.5, lo, 0.5 * (lo + hi));
