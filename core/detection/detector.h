@@ -169,7 +169,7 @@ class Detector {
     double t, row[4];  // crossing, and its row of the least-squares system
   };
   std::vector<EdgeRay> rays_;  // of CorrectPerspective
-  std::vector<int> window_spans_;  // of Centroid: per row, the window's first and last pixel
+  std::vector<int> window_spans_;  // of Centroid: per row, the annulus's outer and the window's first and last pixel
 };
 
 // One-shot convenience (allocates a Detector).
