@@ -43,6 +43,19 @@ def test_rings_hidden_by_a_raised_target_or_crossed_by_a_cable_tie_get_no_wrong_
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
 
 
+def test_rings_read_despite_noise_and_neighbours_and_refused_when_hidden():
+    # Frames of the 1000-frame benchmark whose fully visible rings were once left unread: 109 and
+    # 16, one noise sample 4σ below the background; 301, a sector under a plain neighbour's
+    # sticker that shows its bit beyond it; 251 and 5, in front of a target whose unread ring
+    # cannot be whole; 336, one sector within the sticker of the target behind, completed by
+    # parity. And frames that gave wrong IDs on the way: 2089 and 2571, an occluder over 1
+    # sectors beside a bright sliver; 10680 (a fresh seed), a plain target raised over a ring.
+    stats = evaluate_rendered([109, 16, 301, 251, 5, 336, 10680])
+    assert stats.unread == [] and stats.wrong_ids == [], (stats.unread, stats.wrong_ids)
+    stats = evaluate_rendered([2089, 2571], occluders=12, glints=8, cable_ties=4)
+    assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
+
+
 def _raised_pair(raised: int, roll_deg: float):
     """Two coded targets (r = 4 mm) 4.4 r apart, target `raised` 3 mm nearer the camera: its
     sticker hides the other's ring up to its annulus and its own ring lies over the other's

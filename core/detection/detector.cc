@@ -536,14 +536,15 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
 // 2000 rendered frames before this test):
 // - A raised target in front hides part of the ring behind its sticker, dark like a 0 sector.
 //   To flip a 1 unseen the sticker (to 3r coded, 2r plain, as rendered) must cover a sector's
-//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. The ring
-//   keeps its ID only if the image shows it in front of every such target (InFront); else
-//   (behind, or not known) it loses it. (On the samples neighbours' rings come closer than 3r
-//   without overlapping.)
+//   whole core, the profiles at 2.25r..2.75r (Decode), so reach inside kHiddenRho. Such a
+//   sector's bit is unknown unless the rest of the sector, outside the sticker, shows it
+//   (Confirmed) or the image shows the ring in front of that target (InFront). (On the samples
+//   neighbours' rings come closer than 3r without overlapping.)
 // - Something bright across a 0 sector (a cable tie, a glint) makes it a 1. Such things go on
-//   beyond the ring: a 1 sector that is still bright at kBeyondRho, where no other target's
-//   pattern explains it, may be a 0; the ring loses its ID if clearing some of those sectors
-//   gives another valid code.
+//   beyond the ring: the bit of a 1 sector that is still bright at kBeyondRho, where no other
+//   target's pattern explains it, is unknown.
+// The ring keeps an ID only if exactly one valid code agrees with its known bits; that code may
+// differ from the word read (a hidden 1 sector, completed by the others).
 template <typename T>
 void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
   const auto& unit = AroundUnit();  // kAround directions around the other target's sticker
@@ -553,7 +554,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     if (c.t.id < 0) continue;
     const Affine aff(c.t);
     const double reach = kBeyondRho * c.t.a;
-    bool doubtful = false;
+    std::uint32_t unknown = 0;  // sectors whose bit the image may not show
     for (const Candidate& o : cands_) {
       if (&o == &c) continue;
       const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
@@ -568,25 +569,24 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
       // flipped: partly covered, the rest shows the true bit and the consistency test fails.
       const double extent_rho = (o.t.coded ? kRingOuter : kPlainGround) + 1.0 / o.t.b;
-      bool covers = false;
-      for (int k = 0; k < N && reaches && !covers; ++k) {
-        covers = true;
-        for (int i = 2; i < NS - 2 && covers; ++i) {
+      std::uint32_t covered = 0;  // sectors whose core o's sticker may hide
+      for (int k = 0; k < N && reaches; ++k) {
+        bool core = true;
+        for (int i = 2; i < NS - 2 && core; ++i) {
           const int j = Wrap(c.phase + NS * k + i, NA);
           for (const double rho : {2.25, 2.5, 2.75}) {
             double x, y;
             aff.Map(rho, cos_[j], sin_[j], &x, &y);
-            covers = covers && other.Rho2(x, y) < extent_rho * extent_rho;
+            core = core && other.Rho2(x, y) < extent_rho * extent_rho;
           }
         }
+        if (core && !Confirmed(im, c, o, k)) covered |= 1u << k;
       }
-      doubtful = covers && !InFront(im, c, o);
-      if (doubtful) break;
+      if (covered && !InFront(im, c, o)) unknown |= covered;
     }
-    std::uint32_t crossed = 0;  // 1 sectors still bright beyond the ring, unexplained
-    for (int k = 0; k < N && !doubtful; ++k) {
-      if (!((c.word >> k) & 1)) continue;
-      for (int i = 2; i < NS - 2 && !((crossed >> k) & 1); ++i) {
+    for (int k = 0; k < N; ++k) {  // 1 sectors still bright beyond the ring, unexplained
+      if (!((c.word >> k) & 1) || ((unknown >> k) & 1)) continue;
+      for (int i = 2; i < NS - 2 && !((unknown >> k) & 1); ++i) {
         const int j = Wrap(c.phase + NS * k + i, NA);
         double x, y;
         aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
@@ -597,17 +597,22 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
           const double rho = Affine(o.t).Rho(x, y);
           explained = explained || rho < (o.t.coded ? kRingOuter + 0.1 : 1.5);  // its ring or its dot
         }
-        if (!explained) crossed |= 1u << k;
+        if (!explained) unknown |= 1u << k;
       }
     }
-    // The true word would be the read one with some of the crossed sectors cleared. Valid codes
-    // have an even number of bits, so one crossed sector (a glint across the ring) cannot hide
-    // another valid code; a thing crossing the ring twice (a cable tie) can.
-    if (__builtin_popcount(crossed) > 8) {
-      doubtful = true;
-    } else {
-      for (std::uint32_t flipped = crossed; flipped && !doubtful; flipped = (flipped - 1) & crossed)
-        doubtful = IsValidCode(CodeFromWord(c.word & ~flipped, N), N);
+    // Valid codes have an even number of bits, so one unknown sector (a glint across the ring,
+    // a sector hidden by a neighbour) always leaves one; two often leave two.
+    bool doubtful = __builtin_popcount(unknown) > 8;
+    if (unknown && !doubtful) {
+      std::uint32_t code = 0;
+      int valid = 0;
+      for (std::uint32_t s = unknown; valid < 2; s = (s - 1) & unknown) {
+        const std::uint32_t w = CodeFromWord((c.word & ~unknown) | s, N);
+        if (IsValidCode(w, N) && (!valid || w != code)) code = w, ++valid;
+        if (!s) break;
+      }
+      doubtful = valid != 1;
+      if (!doubtful) c.t.id = code;
     }
     if (doubtful) {
       c.t.id = -1;
@@ -616,16 +621,47 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
   }
 }
 
+// Whether the part of sector k of c's ring outside o's sticker shows the bit read in its core
+// (which o's sticker covers): then the bit is right whichever target is in front. Points well
+// inside the sector (1.2 px from its edges, 1.2 px beyond o's sticker) must show it at
+// kMinConfirm points, and none the other level.
+template <typename T>
+bool Detector::Confirmed(const ImageView<T>& im, const Candidate& c, const Candidate& o, int k) const {
+  constexpr int kMinConfirm = 4, kSteps = 16;
+  const int N = options_.bits, NS = 8;
+  const Affine aff(c.t), other(o.t);
+  const double edge_px = 1.2, m = std::max(0.15, edge_px / c.t.b);
+  const double beyond = (o.t.coded ? kRingOuter : kPlainGround) + edge_px / o.t.b;
+  const double margin = 0.2 * c.ring_contrast;
+  const double occluded = c.t.background - std::max(4.0 * result_.summary.noise_sigma, 0.03 * c.ring_contrast);
+  const bool bit = (c.word >> k) & 1;
+  const double width = 2 * kPi / N, start = 2 * kPi * c.phase / (N * NS) + width * k;
+  int confirm = 0;
+  for (double rho = 2 + m; rho <= kRingOuter - m; rho += 0.5 / c.t.b)
+    for (int q = 0; q < kSteps; ++q) {
+      const double w = (q + 0.5) / kSteps * width;
+      if (rho * c.t.b * std::sin(std::min(w, width - w)) < edge_px) continue;
+      double x, y;
+      aff.Map(rho, std::cos(start + w), std::sin(start + w), &x, &y);
+      if (!InFrame(im, x, y) || other.Rho(x, y) < beyond) continue;
+      const double v = Sample(im, x, y);
+      if (bit ? v < c.ring_mid - margin : v > c.ring_mid + margin) return false;
+      confirm += bit ? v > c.ring_mid + margin : (v < c.ring_mid - margin && v > occluded);
+    }
+  return confirm >= kMinConfirm;
+}
+
 // Whether the image shows `front` (its ring read) in front of `back` where their stickers
 // overlap. Front's pattern is known there (its dot, dark annulus and read sectors); well inside
 // them (blur) the image must match it nowhere the other way by 20 % of the ring's contrast —
 // else an occluder, a glint or back itself lies over front. Evidence that back is not in front,
-// either of:
+// any of:
 // - front's bright over back's dark (its annulus, a read 0 sector) is bright, at kMinShown
 //   pixels and at 3 of 4 such pixels (a glint or a third object covers few);
 // - kMinSplit radial segments across back's ring (ρ 2..3) hold both front's bright and front's
 //   dark: were back in front, each would lie in one of its sectors, all bright or all dark,
-//   whatever its code.
+//   whatever its code;
+// - back's ring, whole, would not read as a valid code at any phase that fits its visible part.
 template <typename T>
 bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Candidate& back) const {
   constexpr int kMinShown = 4, kMinSplit = 8;
@@ -690,7 +726,48 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
     }
     split += bright && dark;
   }
-  return split >= kMinSplit;
+  if (split >= kMinSplit) return true;
+  // Were back in front, its whole ring would show a valid code: at its true phase every sector,
+  // 1 sample in from its edges, all bright or all dark. Evidence that it is not: some phase
+  // fits back's ring outside front's sticker, and at every such phase the samples inside front's
+  // sticker (front's pattern, checked above) break a sector or make the word no valid code. A
+  // third thing on back's visible ring breaks every phase outside too: no evidence.
+  std::array<signed char, 3 * 8 * 20> level;  // +1 bright, −1 dark, 0 neither; ×2 inside front
+  const double inside_rho = kRingOuter + std::max(0.15, 1.2 / front.t.b);
+  for (int p = 0; p < 3; ++p)
+    for (int j = 0; j < NA; ++j) {
+      double x, y;
+      ab.Map(2.25 + 0.25 * p, cos_[j], sin_[j], &x, &y);
+      signed char l = 0;
+      if (InFrame(im, x, y)) {
+        const double v = Sample(im, x, y);
+        l = v > thr_f + margin_f ? 1 : (v < thr_f - margin_f && v > occluded) ? -1 : 0;
+      }
+      level[p * NA + j] = static_cast<signed char>(af.Rho(x, y) < inside_rho ? 2 * l : l);
+    }
+  bool fits_outside = false;
+  for (int o = 0; o < NS; ++o) {
+    bool outside_ok = true, all_ok = true, known = true;
+    std::uint32_t word = 0;
+    for (int k = 0; k < N && outside_ok; ++k) {
+      int seen_out = 0, seen_all = 0;  // bit 1: bright seen, bit 2: dark seen
+      for (int p = 0; p < 3; ++p)
+        for (int i = 1; i < NS - 1; ++i) {
+          const int l = level[p * NA + Wrap(o + NS * k + i, NA)];
+          const int bit = l > 0 ? 1 : l < 0 ? 2 : 0;
+          seen_all |= bit;
+          if (l == 1 || l == -1) seen_out |= bit;
+        }
+      outside_ok = seen_out != 3;
+      all_ok = all_ok && seen_all != 3;
+      known = known && seen_all != 0;
+      if (seen_all == 1) word |= 1u << k;
+    }
+    if (!outside_ok) continue;
+    if (all_ok && (!known || IsValidCode(CodeFromWord(word, N), N))) return false;
+    fits_outside = true;
+  }
+  return fits_outside;
 }
 
 // Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
@@ -1153,7 +1230,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   const int N = options_.bits, NS = 8, NA = N * NS;
   constexpr int kProfiles = 5;  // code ring at 3 radii, then the annulus and the outside
   static const double kRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
-  ring_.resize(kProfiles * NA);
+  ring_.resize((kProfiles + 1) * NA);  // and one by the ring's inner edge (below)
   const Affine aff(t);
   // The whole code ring (to 3r) must be in the frame to be read; samples further out may not be.
   const auto within = [&](double rho) {
@@ -1211,17 +1288,33 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
   // Occluders in front of the target (not retro-reflective) are darker than the background
-  // around it: any dark sample clearly below the local background means the ring may be
-  // partly hidden, whole sectors included, so it is not read.
+  // around it: the annulus (beyond 3r is not the target's) or a sector clearly below the local
+  // background means the ring may be partly hidden, whole sectors included, so it is not read.
+  // Not single samples: one sample 4σ low took 1 ring in 10⁴ (rendered frames). The annulus is
+  // averaged over arcs of 2 px; a sector is hidden if a quarter of its core is below (not its
+  // mean: the blur of a bright sliver beside the occluder lifts it).
   const double hidden = t.background - std::max(4.0 * s.noise_sigma, 0.03 * contrast);
-  for (int j = 0; j < NA; ++j) {  // the annulus; beyond 3r (not the target) may be hidden
-    if (ring_[3 * NA + j] < hidden) {
+  const float* annulus = ring_.data() + 3 * NA;
+  const int arc = std::clamp(static_cast<int>(std::ceil(2.0 * NA / (2 * kPi * 1.5 * t.b))), 1, NA / 4);
+  // Nothing bright in the annulus, up to 1.5 px inside the ring: a plain target raised over the
+  // ring, its dot in the ring's band, reads as a 1 sector (a wrong ID in 3000 fresh frames).
+  const double rho_in = std::max(kRho[3], 2.0 - 1.5 / t.b);
+  float* inner = ring_.data() + kProfiles * NA;
+  for (int j = 0; j < NA; j += 4) {
+    double x[4], y[4];
+    for (int k = 0; k < 4; ++k) aff.Map(rho_in, cos_[j + k], sin_[j + k], &x[k], &y[k]);
+    Sample4(im, x, y, inner + j);
+  }
+  const double bright = dark + 0.3 * contrast;
+  double run = 0;
+  for (int j = 0; j < NA + arc; ++j) {
+    const float v = annulus[Wrap(j, NA)];
+    if (j < NA && (v > bright || inner[j] > bright)) {
       ++s.rings_unread;
       return;
     }
-  }
-  for (int j = 0; j < NA; ++j) {
-    if (ring_[3 * NA + j] > dark + 0.3 * contrast) {
+    run += v - (j >= arc ? annulus[j - arc] : 0.0f);
+    if (j >= arc - 1 && run < arc * hidden) {
       ++s.rings_unread;
       return;
     }
@@ -1244,15 +1337,21 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     double sum = 0;
     for (int i = 2; i < NS - 2; ++i) sum += prof[Wrap(best_o + NS * k + i, NA)];
     const bool bit = sum / (NS - 4) > mid;
+    int below = 0;
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
         const double v = ring_[p * NA + Wrap(best_o + NS * k + i, NA)];
         const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
-        if ((bit ? v < mid + m : v > mid - m) || v < hidden) {
+        if (bit ? v < mid + m : v > mid - m) {
           ++s.rings_unread;
           return;
         }
+        below += v < hidden;
       }
+    if (4 * below >= 3 * (NS - 4)) {
+      ++s.rings_unread;
+      return;
+    }
     if (bit) word |= 1u << k;
   }
   const std::uint32_t code = CodeFromWord(word, N);

@@ -136,6 +136,7 @@ class Detector {
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
+  template <typename T> bool Confirmed(const ImageView<T>& image, const Candidate& c, const Candidate& o, int k) const;
   double BackgroundAt(double x, double y) const;
   int Find(int i);
 
