@@ -1,6 +1,8 @@
 """Detection on rendered frames (photopose_mocks.render): centre error, decode rate and wrong
 IDs over many random poses with occluders, glints and cable ties; and the same on the shared
-samples. Prints tables. Usage: bench_detection.py [--frames N] (default 1000)."""
+samples. Prints tables. Usage: bench_detection.py [--frames N] [--first-seed S]: row k renders
+seeds S + 1000 k onwards (defaults 1000 and 0). The rules of the detector were made looking at
+seeds 0-2999; other seeds (e.g. --first-seed 10000) check that they hold beyond them."""
 
 from __future__ import annotations
 
@@ -39,9 +41,10 @@ def samples_table() -> None:
                   f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
 
 
-def rendered_table(frames: int) -> int:
-    print(f"\nrendered frames: sample-like field, random pose, blur σ 0.6–0.9 px, 8 bit ({frames} frames per row)")
-    print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
+def rendered_table(frames: int, first_seed: int = 0) -> int:
+    print(f"\nrendered frames: sample-like field, random pose, blur σ 0.6–0.9 px, 8 bit ({frames} frames per row, "
+          f"seeds from {first_seed} + 1000 × row)")
+    print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
     status = 0
     rows = [
         ("none", {}),
@@ -50,12 +53,15 @@ def rendered_table(frames: int) -> int:
     ]
     for k, (name, opts) in enumerate(rows):
         t0 = time.perf_counter()
-        s = evaluate_rendered(range(1000 * k, 1000 * k + frames), **opts)
+        first = first_seed + 1000 * k
+        s = evaluate_rendered(range(first, first + frames), **opts)
         e = np.hypot(*np.vstack(s.errors).T)
-        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.wrong_ids):>9} "
+        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {len(s.wrong_ids):>9} "
               f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
         for w in s.wrong_ids[:5]:
             print(f"   wrong ID: frame seed {w[0]}, true {w[1]}, reported {w[2]}")
+        for f in s.false_positives[:5]:
+            print(f"   false positive: frame seed {f[0]} at ({f[1]:.1f}, {f[2]:.1f}), id {f[3]}")
         status |= bool(s.wrong_ids)
     return status
 
@@ -63,6 +69,7 @@ def rendered_table(frames: int) -> int:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=1000)
+    ap.add_argument("--first-seed", type=int, default=0)
     args = ap.parse_args()
     samples_table()
     try:
@@ -70,7 +77,7 @@ def main() -> int:
     except ImportError:
         print("renderer (photopose_mocks.render) not available: rendered-frame rows skipped")
         return 0
-    return rendered_table(args.frames)
+    return rendered_table(args.frames, args.first_seed)
 
 
 if __name__ == "__main__":
