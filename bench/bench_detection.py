@@ -1,8 +1,10 @@
-"""Detection on rendered frames (photopose_mocks.render): centre error, decode rate and wrong
-IDs over many random poses with occluders, glints and cable ties; and the same on the shared
-samples. Prints tables. Usage: bench_detection.py [--frames N] [--first-seed S]: row k renders
-seeds S + 1000 k onwards (defaults 1000 and 0). The rules of the detector were made looking at
-seeds 0-2999; other seeds (e.g. --first-seed 10000) check that they hold beyond them."""
+"""Detection on rendered frames (photopose_mocks.render): centre error, decode rate, lost
+targets (fully visible, not found) and wrong IDs over many random poses with occluders, glints
+and cable ties; and the same on the shared samples. Prints tables.
+
+Usage: bench_detection.py [--frames N] [--first-seed S]; row k renders seeds S + 1000 k onwards
+(defaults 1000 and 0). The detector's rules were made looking at seeds 0-2999; other seeds
+(e.g. --first-seed 10000) check that they hold beyond them."""
 
 from __future__ import annotations
 
@@ -44,7 +46,7 @@ def samples_table() -> None:
 def rendered_table(frames: int, first_seed: int = 0) -> int:
     print(f"\nrendered frames: sample-like field, random pose, blur σ 0.6–0.9 px, 8 bit ({frames} frames per row, "
           f"seeds from {first_seed} + 1000 × row)")
-    print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
+    print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'lost':>5} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
     status = 0
     rows = [
         ("none", {}),
@@ -56,7 +58,7 @@ def rendered_table(frames: int, first_seed: int = 0) -> int:
         first = first_seed + 1000 * k
         s = evaluate_rendered(range(first, first + frames), **opts)
         e = np.hypot(*np.vstack(s.errors).T)
-        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {len(s.wrong_ids):>9} "
+        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {s.n_visible - len(e):>5} {len(s.wrong_ids):>9} "
               f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
         for w in s.wrong_ids[:5]:
             print(f"   wrong ID: frame seed {w[0]}, true {w[1]}, reported {w[2]}")

@@ -56,6 +56,14 @@ def test_rings_read_despite_noise_and_neighbours_and_refused_when_hidden():
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
 
 
+def test_plain_dots_just_beyond_a_ring_are_found():
+    # Frames of the benchmark where a fully visible plain dot 3.1–3.8 r from a coded target's
+    # centre was once taken for one of its ring segments.
+    stats = evaluate_rendered([21, 30, 58, 93])
+    assert sum(len(e) for e in stats.errors) == stats.n_visible, "fully visible targets lost"
+    assert stats.false_positives == [] and stats.wrong_ids == []
+
+
 def _raised_pair(raised: int, roll_deg: float):
     """Two coded targets (r = 4 mm) 4.4 r apart, target `raised` 3 mm nearer the camera: its
     sticker hides the other's ring up to its annulus and its own ring lies over the other's

@@ -778,12 +778,15 @@ void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t ne
   cands_.push_back(*cand);
   if (!cand->t.coded) return;
   const Affine aff(cand->t);
-  const double reach = 3.8 * cand->t.a;
+  // The ring zone ends 1 px beyond the ring (its blur above threshold): a segment's centroid
+  // lies inside its pixels, a dot beyond is a target of its own (at 3.8r, as until session 4,
+  // 8 in 10⁴ fully visible plain dots next to a ring were lost).
+  const double zone = kRingOuter + std::max(0.1, 1.0 / cand->t.b), reach = zone * cand->t.a;
   const auto claim = [&](Component& e) {
     const double ex = e.sum_x / e.area, ey = e.sum_y / e.area;
     if (e.suppressed || std::abs(ex - cand->t.x) > reach || std::abs(ey - cand->t.y) > reach) return;
     const double rho = aff.Rho(ex, ey);
-    e.suppressed = rho > 1.2 && rho < 3.8;
+    e.suppressed = rho > 1.2 && rho < zone;
   };
   for (std::size_t j = next; j < comp_order_.size(); ++j) claim(comps_[comp_order_[j]]);
   for (std::size_t j = split_next; j < split_comps_.size(); ++j) claim(split_comps_[j]);
@@ -793,7 +796,7 @@ void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t ne
   const auto kept = std::remove_if(cands_.begin(), last, [&](const Candidate& o) {
     if (o.t.coded || std::abs(o.t.x - cand->t.x) > reach || std::abs(o.t.y - cand->t.y) > reach) return false;
     const double rho = aff.Rho(o.t.x, o.t.y);
-    return rho > 1.2 && rho < 3.8;
+    return rho > 1.2 && rho < zone;
   });
   result_.summary.ring_segments += static_cast<int>(last - kept);
   cands_.erase(kept, last);
