@@ -80,6 +80,17 @@ constexpr double kMinMomentFill = 0.95;
 constexpr double kRingOuter = 3.0;
 constexpr double kPlainGround = 2.0;
 
+// Well clear of a pattern's edges (blur, centre error): kEdgePx, in ρ units of a target of minor
+// semi-axis b, and never under 0.15.
+constexpr double kEdgePx = 1.2;
+inline double EdgeMargin(double b) { return std::max(0.15, kEdgePx / b); }
+
+// Below this level near a target lies an occluder (not retro-reflective, so darker than the
+// local background) rather than the target's own dark: max(4σ, 3 % of its ring's contrast) under.
+inline double OccluderLevel(double background, double ring_contrast, double noise_sigma) {
+  return background - std::max(4.0 * noise_sigma, 0.03 * ring_contrast);
+}
+
 // Whether (x, y) is inside [0, w-1] x [0, h-1], where Sample may be called.
 template <typename T>
 inline bool InFrame(const ImageView<T>& im, double x, double y) {
@@ -623,24 +634,23 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
 
 // Whether the part of sector k of c's ring outside o's sticker shows the bit read in its core
 // (which o's sticker covers): then the bit is right whichever target is in front. Points well
-// inside the sector (1.2 px from its edges, 1.2 px beyond o's sticker) must show it at
+// inside the sector (kEdgePx from its edges and beyond o's sticker) must show it at
 // kMinConfirm points, and none the other level.
 template <typename T>
 bool Detector::Confirmed(const ImageView<T>& im, const Candidate& c, const Candidate& o, int k) const {
   constexpr int kMinConfirm = 4, kSteps = 16;
   const int N = options_.bits, NS = 8;
   const Affine aff(c.t), other(o.t);
-  const double edge_px = 1.2, m = std::max(0.15, edge_px / c.t.b);
-  const double beyond = (o.t.coded ? kRingOuter : kPlainGround) + edge_px / o.t.b;
+  const double m = EdgeMargin(c.t.b), beyond = (o.t.coded ? kRingOuter : kPlainGround) + kEdgePx / o.t.b;
   const double margin = 0.2 * c.ring_contrast;
-  const double occluded = c.t.background - std::max(4.0 * result_.summary.noise_sigma, 0.03 * c.ring_contrast);
+  const double occluded = OccluderLevel(c.t.background, c.ring_contrast, result_.summary.noise_sigma);
   const bool bit = (c.word >> k) & 1;
   const double width = 2 * kPi / N, start = 2 * kPi * c.phase / (N * NS) + width * k;
   int confirm = 0;
   for (double rho = 2 + m; rho <= kRingOuter - m; rho += 0.5 / c.t.b)
     for (int q = 0; q < kSteps; ++q) {
       const double w = (q + 0.5) / kSteps * width;
-      if (rho * c.t.b * std::sin(std::min(w, width - w)) < edge_px) continue;
+      if (rho * c.t.b * std::sin(std::min(w, width - w)) < kEdgePx) continue;
       double x, y;
       aff.Map(rho, std::cos(start + w), std::sin(start + w), &x, &y);
       if (!InFrame(im, x, y) || other.Rho(x, y) < beyond) continue;
@@ -668,7 +678,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
   const int N = options_.bits, NS = 8, NA = N * NS;
   // +1 well inside a bright part of x's pattern, −1 well inside a dark part, 0 elsewhere.
   const auto pattern = [&](const Candidate& x, const Affine& ax, double px, double py, double* rho_out = nullptr) {
-    const double margin = std::max(0.15, 1.2 / x.t.b);  // ρ units: 1.2 px or more from an edge
+    const double margin = EdgeMargin(x.t.b);
     const double dx = px - ax.cx, dy = py - ax.cy;
     const double u = ax.i00 * dx + ax.i01 * dy, v = ax.i10 * dx + ax.i11 * dy;
     const double rho = std::sqrt(u * u + v * v);
@@ -710,9 +720,9 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
     }
   if (shown >= kMinShown && shown >= 3 * hidden) return true;
   if (!back.t.coded) return false;
-  const double m = std::max(0.15, 1.2 / back.t.b), step = 0.5 / back.t.b;
-  // Dark, but not an occluder (darker than the background, Decode).
-  const double occluded = front.t.background - std::max(4.0 * result_.summary.noise_sigma, 0.03 * front.ring_contrast);
+  const double m = EdgeMargin(back.t.b), step = 0.5 / back.t.b;
+  // Darker than this is an occluder, not front's dark.
+  const double occluded = OccluderLevel(front.t.background, front.ring_contrast, result_.summary.noise_sigma);
   int split = 0;
   for (int j = 0; j < NA && split < kMinSplit; ++j) {
     bool bright = false, dark = false;
@@ -733,7 +743,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
   // sticker (front's pattern, checked above) break a sector or make the word no valid code. A
   // third thing on back's visible ring breaks every phase outside too: no evidence.
   std::array<signed char, 3 * 8 * 20> level;  // +1 bright, −1 dark, 0 neither; ×2 inside front
-  const double inside_rho = kRingOuter + std::max(0.15, 1.2 / front.t.b);
+  const double inside_rho = kRingOuter + EdgeMargin(front.t.b);
   for (int p = 0; p < 3; ++p)
     for (int j = 0; j < NA; ++j) {
       double x, y;
@@ -1296,7 +1306,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   // Not single samples: one sample 4σ low took 1 ring in 10⁴ (rendered frames). The annulus is
   // averaged over arcs of 2 px; a sector is hidden if a quarter of its core is below (not its
   // mean: the blur of a bright sliver beside the occluder lifts it).
-  const double hidden = t.background - std::max(4.0 * s.noise_sigma, 0.03 * contrast);
+  const double hidden = OccluderLevel(t.background, contrast, s.noise_sigma);
   const float* annulus = ring_.data() + 3 * NA;
   const int arc = std::clamp(static_cast<int>(std::ceil(2.0 * NA / (2 * kPi * 1.5 * t.b))), 1, NA / 4);
   // Nothing bright in the annulus, up to 1.5 px inside the ring: a plain target raised over the
