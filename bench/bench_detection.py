@@ -58,7 +58,7 @@ def rendered_table(frames: int, first_seed: int = 0) -> int:
         first = first_seed + 1000 * k
         s = evaluate_rendered(range(first, first + frames), **opts)
         e = np.hypot(*np.vstack(s.errors).T)
-        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {s.n_visible - len(e):>5} {len(s.wrong_ids):>9} "
+        print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {s.n_lost:>5} {len(s.wrong_ids):>9} "
               f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
         for w in s.wrong_ids[:5]:
             print(f"   wrong ID: frame seed {w[0]}, true {w[1]}, reported {w[2]}")

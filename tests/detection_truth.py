@@ -72,6 +72,11 @@ class RenderedStats:
     detect_ms: list = field(default_factory=list)
 
     @property
+    def n_lost(self) -> int:
+        """Fully visible targets not found."""
+        return self.n_visible - sum(len(e) for e in self.errors)
+
+    @property
     def rms_px(self) -> float:
         e = np.vstack(self.errors) if self.errors else np.zeros((0, 2))
         return float(np.sqrt((e**2).sum(axis=1).mean())) if len(e) else float("nan")

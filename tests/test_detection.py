@@ -33,7 +33,7 @@ def test_samples_centres_and_ids(samples):
         assert m.wrong_ids == [], f"{frame['image']}: wrong IDs {m.wrong_ids}"
         # Every coded target whose pattern is in the frame (the truth lists only those), 2045 of
         # sample0 with a glint across its ring too; but not sample1's 459 and 1303, whose rings
-        # overlap (which one is in front is not told, see docs/detection.md).
+        # overlap, each showing bright parts of the other in its sectors (docs/detection.md).
         unread_ok = {"sample1.png": {459, 1303}}.get(frame["image"], set())
         assert set(m.unread_coded) <= unread_ok, f"{frame['image']}: coded targets without ID {m.unread_coded}"
         assert len(m.missed) <= 1, f"{frame['image']}: targets not found {m.missed}"

@@ -25,6 +25,5 @@ def test_no_false_positive_and_every_visible_target_found(seeds, overlays, what)
     assert stats.false_positives == [], f"{what}: {stats.false_positives}"
     assert stats.wrong_ids == []
     assert stats.unread == [], f"fully visible coded targets (r >= 4 px) without ID: {stats.unread}"
-    n_visible = sum(len(e) for e in stats.errors)
-    assert n_visible == stats.n_visible, f"{stats.n_visible - n_visible} fully visible targets lost"
+    assert stats.n_lost == 0, f"{stats.n_lost} fully visible targets lost"
     assert stats.rms_px < 0.015

@@ -60,7 +60,7 @@ def test_plain_dots_just_beyond_a_ring_are_found():
     # Frames of the benchmark where a fully visible plain dot 3.1–3.8 r from a coded target's
     # centre was once taken for one of its ring segments.
     stats = evaluate_rendered([21, 30, 58, 93])
-    assert sum(len(e) for e in stats.errors) == stats.n_visible, "fully visible targets lost"
+    assert stats.n_lost == 0, f"{stats.n_lost} fully visible targets lost"
     assert stats.false_positives == [] and stats.wrong_ids == []
 
 
