@@ -2,9 +2,10 @@
 targets (fully visible, not found) and wrong IDs over many random poses with occluders, glints
 and cable ties; and the same on the shared samples. Prints tables.
 
-Usage: bench_detection.py [--frames N] [--first-seed S]; row k renders seeds S + 1000 k onwards
-(defaults 1000 and 0). The detector's rules were made looking at seeds 0-2999; other seeds
-(e.g. --first-seed 10000) check that they hold beyond them."""
+Usage: bench_detection.py [--frames N] [--first-seed S] [--field-codes]; row k renders seeds
+S + 1000 k onwards (defaults 1000 and 0). The detector's rules were made looking at seeds 0-2999;
+other seeds (e.g. --first-seed 10000) check that they hold beyond them. --field-codes gives the
+detector each frame's field codes (known_codes), as `photopose detect --field` does."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 import photopose  # noqa: E402
 from detection_truth import evaluate_rendered, match  # noqa: E402
 from photopose.imageio import read_image  # noqa: E402
+from photopose.io import read_field  # noqa: E402
 
 
 def samples_table() -> None:
@@ -32,20 +34,21 @@ def samples_table() -> None:
         return
     truth = json.loads((SAMPLES / "truth.json").read_text())
     print(f"\nshared samples ({SAMPLES})")
-    print(f"{'frame':<12} {'method':<9} {'targets':>7} {'found':>6} {'rms px':>8} {'max px':>7} {'coded':>6} {'decoded':>8} {'wrong':>6}")
-    for method in ("centroid", "ellipse"):
+    print(f"{'frame':<12} {'method':<14} {'targets':>7} {'found':>6} {'rms px':>8} {'max px':>7} {'coded':>6} {'decoded':>8} {'wrong':>6}")
+    codes = read_field(SAMPLES / "field.csv").codes(truth["bits"])
+    for label, method, known in (("centroid", "centroid", None), ("ellipse", "ellipse", None), ("centroid+field", "centroid", codes)):
         for frame in truth["images"]:
             image = read_image(SAMPLES / frame["image"])
-            det = photopose.detect(image, bits=truth["bits"], centre_method=method)
+            det = photopose.detect(image, bits=truth["bits"], centre_method=method, known_codes=known)
             m = match(det, frame["targets"], image.shape)
             e = np.hypot(*m.errors.T)
-            print(f"{frame['image']:<12} {method:<9} {len(frame['targets']):>7} {len(m.errors):>6} {np.sqrt((e**2).mean()):8.4f} "
+            print(f"{frame['image']:<12} {label:<14} {len(frame['targets']):>7} {len(m.errors):>6} {np.sqrt((e**2).mean()):8.4f} "
                   f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
 
 
-def rendered_table(frames: int, first_seed: int = 0) -> int:
+def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False) -> int:
     print(f"\nrendered frames: sample-like field, random pose, blur σ 0.6–0.9 px, 8 bit ({frames} frames per row, "
-          f"seeds from {first_seed} + 1000 × row)")
+          f"seeds from {first_seed} + 1000 × row{', the field codes given' if field_codes else ''})")
     print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'lost':>5} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
     status = 0
     rows = [
@@ -56,7 +59,7 @@ def rendered_table(frames: int, first_seed: int = 0) -> int:
     for k, (name, opts) in enumerate(rows):
         t0 = time.perf_counter()
         first = first_seed + 1000 * k
-        s = evaluate_rendered(range(first, first + frames), **opts)
+        s = evaluate_rendered(range(first, first + frames), field_codes=field_codes, **opts)
         e = np.hypot(*np.vstack(s.errors).T)
         print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {s.n_lost:>5} {len(s.wrong_ids):>9} "
               f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
@@ -72,6 +75,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--field-codes", action="store_true", help="give the detector each frame's field codes")
     args = ap.parse_args()
     samples_table()
     try:
@@ -79,7 +83,7 @@ def main() -> int:
     except ImportError:
         print("renderer (photopose_mocks.render) not available: rendered-frame rows skipped")
         return 0
-    return rendered_table(args.frames, args.first_seed)
+    return rendered_table(args.frames, args.first_seed, args.field_codes)
 
 
 if __name__ == "__main__":

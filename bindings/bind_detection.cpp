@@ -36,6 +36,15 @@ DetectionOptions OptionsFrom(int bits, const py::kwargs& kw) {
     else if (key == "min_ring_contrast") o.min_ring_contrast = v.cast<double>();
     else if (key == "centre_method") o.centre_method = v.cast<std::string>();
     else if (key == "correct_perspective") o.correct_perspective = v.cast<bool>();
+    else if (key == "known_codes") {
+      o.known_codes.clear();
+      if (!v.is_none())
+        for (const auto code : v.cast<std::vector<std::int64_t>>()) {
+          if (code < 0 || code >= (std::int64_t{1} << bits))
+            throw py::value_error("known_codes: " + std::to_string(code) + " is not a " + std::to_string(bits) + "-bit code");
+          o.known_codes.push_back(static_cast<std::uint32_t>(code));
+        }
+    }
     else throw py::type_error("detect() got an unexpected option '" + key + "'");
   }
   o.Check();
@@ -123,6 +132,7 @@ PHOTOPOSE_BINDING(detection, 20) {
       .def_readonly("rejected_context", &DetectionSummary::rejected_context)
       .def_readonly("ring_segments", &DetectionSummary::ring_segments)
       .def_readonly("rings_unread", &DetectionSummary::rings_unread)
+      .def_readonly("codes_unlisted", &DetectionSummary::codes_unlisted)
       .def_readonly("targets", &DetectionSummary::targets)
       .def_readonly("coded", &DetectionSummary::coded)
       .def_readonly("noise_sigma", &DetectionSummary::noise_sigma)

@@ -82,10 +82,11 @@ class RenderedStats:
         return float(np.sqrt((e**2).sum(axis=1).mean())) if len(e) else float("nan")
 
 
-def evaluate_rendered(seeds, *, bits: int = 14, **render_options) -> RenderedStats:
+def evaluate_rendered(seeds, *, bits: int = 14, field_codes: bool = False, **render_options) -> RenderedStats:
     """Renders a sample-like field from a random pose per seed (blur σ 0.6–0.9 px) and scores
     photopose.detect against the truth: centres of fully visible targets, IDs of every target
-    (occluded or cut ones must not get a wrong ID), detections far from any target."""
+    (occluded or cut ones must not get a wrong ID), detections far from any target. With
+    `field_codes` the detector is given the field's codes (known_codes), as from a field file."""
     import time
 
     import photopose
@@ -99,7 +100,8 @@ def evaluate_rendered(seeds, *, bits: int = 14, **render_options) -> RenderedSta
         r = render.render_frame(camera, scenes.random_view(rng, scene), scene, seed=seed,
                                 blur_sigma_px=float(rng.uniform(0.6, 0.9)), **render_options)
         t0 = time.perf_counter()
-        det = photopose.detect(r.image, bits=bits)
+        known = [int(i) for i in scene.ids[scene.coded]] if field_codes else None
+        det = photopose.detect(r.image, bits=bits, known_codes=known)
         stats.detect_ms.append(1e3 * (time.perf_counter() - t0))
         targets = r.truth["targets"]
         visible = [t for t in targets if t["fully_visible"]]

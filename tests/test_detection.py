@@ -33,7 +33,8 @@ def test_samples_centres_and_ids(samples):
         assert m.wrong_ids == [], f"{frame['image']}: wrong IDs {m.wrong_ids}"
         # Every coded target whose pattern is in the frame (the truth lists only those), 2045 of
         # sample0 with a glint across its ring too; but not sample1's 459 and 1303, whose rings
-        # overlap, each showing bright parts of the other in its sectors (docs/detection.md).
+        # overlap, each showing bright parts of the other in its sectors: read without those,
+        # two valid codes fit each (the field's codes decide, test below).
         unread_ok = {"sample1.png": {459, 1303}}.get(frame["image"], set())
         assert set(m.unread_coded) <= unread_ok, f"{frame['image']}: coded targets without ID {m.unread_coded}"
         assert len(m.missed) <= 1, f"{frame['image']}: targets not found {m.missed}"
@@ -42,6 +43,43 @@ def test_samples_centres_and_ids(samples):
     e = np.vstack(errors)
     rms = float(np.sqrt((e**2).sum(axis=1).mean()))
     assert rms < 0.015, f"centre RMS {rms:.4f} px against truth"
+
+
+def _field_codes(samples):
+    from photopose.io import read_field
+
+    return read_field(samples / "field.csv").codes(14)
+
+
+def test_samples_with_the_field_codes_every_ring_read(samples):
+    # sample1's 459 and 1303, read without the samples inside each other's pattern, keep two
+    # unknown sectors, which leave two valid codes each (455 or 459, 739 or 1303): the field
+    # lists one of each.
+    truth = _sample_truth(samples)
+    for frame in truth["images"]:
+        image = read_image(samples / frame["image"])
+        det = photopose.detect(image, bits=truth["bits"], known_codes=_field_codes(samples))
+        m = match(det, frame["targets"], image.shape)
+        assert m.wrong_ids == [] and m.unread_coded == [], (frame["image"], m.wrong_ids, m.unread_coded)
+        assert det.summary.codes_unlisted == 0
+
+
+def test_a_code_not_in_the_list_is_refused(samples):
+    image = read_image(samples / "sample0.png")
+    codes = _field_codes(samples)
+    open_ids = set(photopose.detect(image).ids.tolist())
+    # 5503 is read whole; 2045, a glint across one of its sectors, is completed to the one
+    # valid code its other sectors allow, which must now be listed too.
+    listed = photopose.detect(image, known_codes=[c for c in codes if c not in (5503, 2045)])
+    assert {5503, 2045} <= open_ids
+    assert set(listed.ids.tolist()) == open_ids - {5503, 2045} - {c for c in open_ids if c >= 0 and c not in codes}
+    assert listed.summary.codes_unlisted == 1
+    assert set(photopose.detect(image, known_codes=[]).ids.tolist()) == open_ids  # empty: any code
+    with pytest.raises(ValueError, match="known_codes: 5 is not a valid 14-bit code"):
+        photopose.detect(image, known_codes=[5])
+    for bad in (-1, 1 << 14):
+        with pytest.raises(ValueError, match="known_codes"):
+            photopose.detect(image, known_codes=[bad])
 
 
 def test_detector_reuse_gives_same_result(samples):
@@ -149,3 +187,17 @@ def test_cli_bad_input(tmp_path):
     assert r.returncode == 2
     r = run_cli("detect", tmp_path / "ok.png", "--json")
     assert r.returncode == 0 and json.loads(r.stdout)["targets"] == []
+    plain = tmp_path / "plain.csv"
+    plain.write_text("id,x,y,z\n100001,0,0,0\n")
+    r = run_cli("detect", tmp_path / "ok.png", "--field", plain)
+    assert r.returncode == 2 and str(plain) in r.stderr and "no id is a valid 14-bit code" in r.stderr
+    r = run_cli("detect", tmp_path / "ok.png", "--field", tmp_path / "missing.csv")
+    assert r.returncode == 2 and "missing.csv" in r.stderr
+
+
+def test_cli_with_a_field(samples):
+    r = run_cli("detect", samples / "sample1.png", "--field", samples / "field.csv", "--json")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["n_coded"] == 43 and data["n_unlisted"] == 0 and data["field"] == str(samples / "field.csv")
+    assert {459, 1303} <= {t["id"] for t in data["targets"]}

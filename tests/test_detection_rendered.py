@@ -56,6 +56,19 @@ def test_rings_read_despite_noise_and_neighbours_and_refused_when_hidden():
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
 
 
+def test_rings_the_image_leaves_ambiguous_are_read_with_the_field_codes():
+    # Benchmark frames whose fully visible rings no image test can read: 191's 753 and 752's
+    # 455, in front of a target whose sticker they overlap, both rings dark over the overlap
+    # (the same image, were the other in front, over 1 sectors of this one); 821, 860 and 923,
+    # bright beyond two 1 sectors from a neighbour whose dot is hidden (two unknown sectors).
+    # Several valid codes fit each, so open they stay unread (a code would be a guess); the
+    # field lists one.
+    stats = evaluate_rendered([191, 752])
+    assert {(191, 753), (752, 455)} <= set(stats.unread) and stats.wrong_ids == []
+    stats = evaluate_rendered([191, 752, 821, 860, 923], field_codes=True)
+    assert stats.unread == [] and stats.wrong_ids == [], (stats.unread, stats.wrong_ids)
+
+
 def test_plain_dots_just_beyond_a_ring_are_found():
     # Frames of the benchmark where a fully visible plain dot 3.1–3.8 r from a coded target's
     # centre was once taken for one of its ring segments.
@@ -64,14 +77,15 @@ def test_plain_dots_just_beyond_a_ring_are_found():
     assert stats.false_positives == [] and stats.wrong_ids == []
 
 
-def _raised_pair(raised: int, roll_deg: float):
-    """Two coded targets (r = 4 mm) 4.4 r apart, target `raised` 3 mm nearer the camera: its
-    sticker hides the other's ring up to its annulus and its own ring lies over the other's
-    annulus. Returns (front id, back id, {reported id: x px}) and the truth."""
+def _raised_pair(raised: int, roll_deg: float, ranks=(-1, -2)):
+    """Two coded targets (r = 4 mm) 4.4 r apart, the codes of these ranks among the valid ones,
+    target `raised` 3 mm nearer the camera: its sticker hides the other's ring up to its annulus
+    and its own ring lies over the other's annulus. Returns the front's and the back's id and
+    the rendered frame."""
     from photopose_mocks import scenes
 
     codes = scenes.valid_codes(14)
-    ids = [int(codes[-1]), int(codes[-2])]
+    ids = [int(codes[k]) for k in ranks]
     r, d = 4.0, 4.4 * 4.0
     heights = [3.0 if k == raised else 0.0 for k in range(2)]
     scene = scenes.Scene(ids=ids, coded=[True, True], centres=[[0, 0, heights[0]], [d, 0, heights[1]]],
@@ -94,3 +108,20 @@ def test_raised_target_in_front_keeps_its_id_the_one_behind_loses_it(raised, rol
     near_front = np.hypot(*(det.xy - [truth[front]["x"], truth[front]["y"]]).T) < 1.0
     assert det.ids[near_front].tolist() == [front]
     assert det.ids[~near_front].tolist() == [-1]
+
+
+@pytest.mark.parametrize("raised", [0, 1])
+@pytest.mark.parametrize("roll_deg", [0.0, 60.0, 150.0])
+def test_with_the_field_codes_the_one_behind_is_completed_to_the_listed_code(raised, roll_deg):
+    # Read without the samples inside the front's sticker, the ring behind keeps 3 or 4
+    # unknown sectors: several valid codes fit them, one listed code does. Codes of ranks -1
+    # and -2 (8127, 8063) differ in few bits: both fit, and it stays unread.
+    import photopose
+
+    for ranks, expect_back in (((100, 300), True), ((7, 450), True), ((-1, -2), False)):
+        front, back, rendered = _raised_pair(raised, roll_deg, ranks)
+        truth = {t["id"]: t for t in rendered.truth["targets"]}
+        det = photopose.detect(rendered.image, bits=14, known_codes=[front, back])
+        near_front = np.hypot(*(det.xy - [truth[front]["x"], truth[front]["y"]]).T) < 1.0
+        assert det.ids[near_front].tolist() == [front]
+        assert det.ids[~near_front].tolist() == [back if expect_back else -1], ranks

@@ -1,6 +1,7 @@
 // Fuzz test, built with AddressSanitizer and UBSan (CMakeLists.txt): random and corrupted
 // frames of random sizes and depths through one Detector and fresh ones, for a few seconds.
 // Usage: detection_fuzz [seconds]
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -81,7 +82,16 @@ void Frame(Detector& reused, std::mt19937& rng) {
   o.centre_method = (rng() % 2) ? "centroid" : "ellipse";
   o.occluder_gap_px = 0.5 * (rng() % 11);
   o.max_centre_shift_px = 0.01 + 0.1 * (rng() % 10);
-  Detector(o).Detect(view);
+  if (rng() % 2)
+    for (const std::uint32_t code : ValidCodes(o.bits))
+      if (rng() % 4 == 0) o.known_codes.push_back(code);
+  Detector fresh(o);
+  for (const Target& t : fresh.Detect(view).targets)
+    if (t.id >= 0 && !o.known_codes.empty() &&
+        std::find(o.known_codes.begin(), o.known_codes.end(), static_cast<std::uint32_t>(t.id)) == o.known_codes.end()) {
+      std::fprintf(stderr, "unlisted code %lld reported\n", static_cast<long long>(t.id));
+      std::exit(1);
+    }
 }
 
 }  // namespace

@@ -105,6 +105,54 @@ TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {
   }
 }
 
+TEST(Detector, KnownCodes) {
+  const std::uint32_t code = ValidCodes(14)[100], other = ValidCodes(14)[200];
+  Scene s;
+  s.Target(160.2, 120.4, 7.0, code, 14, 0.4);
+  DetectionOptions o;
+  o.known_codes = {other, code};
+  EXPECT_EQ(Detector(o).Detect(s.View()).targets.at(0).id, static_cast<std::int64_t>(code));
+  o.known_codes = {other};
+  Detector unlisted(o);
+  const DetectionResult& r = unlisted.Detect(s.View());
+  EXPECT_EQ(r.targets.at(0).id, -1);
+  EXPECT_TRUE(r.targets.at(0).coded);
+  EXPECT_EQ(r.summary.codes_unlisted, 1);
+  EXPECT_EQ(r.summary.rings_unread, 1);
+  o.known_codes = {code << 1};  // a rotation, not the canonical code
+  EXPECT_THROW(o.Check(), std::invalid_argument);
+}
+
+// Two rings 4.4r apart drawn over each other with no sticker (as the shared samples' renderer
+// draws raised targets): each shows parts of the other in its sectors. Read without the samples
+// inside the other's pattern, each keeps unknown sectors; several valid codes fit them, one
+// listed code does.
+TEST(Detector, OverlappingRingsAreCompletedToListedCodes) {
+  const std::vector<std::uint32_t> codes = ValidCodes(14);
+  int read_open = 0, read_listed = 0;
+  for (int trial = 0; trial < 8; ++trial) {
+    const std::uint32_t c1 = codes[37 * trial + 11], c2 = codes[53 * trial + 101];
+    Scene s;
+    const double r = 7.0, d = 4.4 * r, phi = 0.7 * trial;
+    s.Target(150.3, 110.6, r, c1, 14, 0.5 * trial);
+    s.Target(150.3 + d * std::cos(phi), 110.6 + d * std::sin(phi), r, c2, 14, 1.0 + 0.3 * trial);
+    for (const bool listed : {false, true}) {
+      DetectionOptions o;
+      if (listed) o.known_codes = {c1, c2};
+      Detector det(o);
+      const DetectionResult& res = det.Detect(s.View());
+      ASSERT_EQ(res.targets.size(), 2u) << trial;
+      for (const Target& t : res.targets) {
+        const std::uint32_t truth = std::abs(t.x - 150.3) < 1 && std::abs(t.y - 110.6) < 1 ? c1 : c2;
+        EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(truth)) << trial << ": " << t.id << " for " << truth;
+        (listed ? read_listed : read_open) += t.id >= 0;
+      }
+    }
+  }
+  EXPECT_EQ(read_listed, 16);
+  EXPECT_LT(read_open, read_listed);
+}
+
 TEST(Detector, RingCutByEdgeHasNoId) {
   Scene s;
   s.Target(15.0, 120.0, 6.0, ValidCodes(14)[7], 14, 0);  // ring (to 3r = 18 px) cut at x = 0

@@ -33,6 +33,8 @@ void DetectionOptions::Check() const {
   PHOTOPOSE_CHECK(min_ring_contrast > 0 && min_ring_contrast < 1, "min_ring_contrast must be in (0, 1)");
   PHOTOPOSE_CHECK(centre_method == "centroid" || centre_method == "ellipse",
                   "centre_method must be 'centroid' or 'ellipse', got '", centre_method, "'");
+  for (const std::uint32_t code : known_codes)
+    PHOTOPOSE_CHECK(IsValidCode(code, bits), "known_codes: ", code, " is not a valid ", bits, "-bit code");
 }
 
 // ---------------------------------------------------------------- codes
@@ -79,6 +81,9 @@ constexpr double kMinMomentFill = 0.95;
 // dot's dark ground is taken to reach 2r (as the renderer draws it).
 constexpr double kRingOuter = 3.0;
 constexpr double kPlainGround = 2.0;
+// Decode's profiles: the code ring at 3 radii, then the annulus and the outside.
+constexpr int kProfiles = 5;
+constexpr double kProfileRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
 
 // Well clear of a pattern's edges (blur, centre error): kEdgePx, in ρ units of a target of minor
 // semi-axis b, and never under 0.15.
@@ -433,11 +438,17 @@ bool SkirtAsymmetric(const ImageView<T>& im, const Target& t, double sigma) {
 
 Detector::Detector(const DetectionOptions& options) : options_(options) {
   options_.Check();
+  std::sort(options_.known_codes.begin(), options_.known_codes.end());
   const int NA = 8 * options_.bits;  // 8 samples per sector, at the sample centres
   for (int j = 0; j < NA; ++j) {
     cos_.push_back(std::cos(2 * kPi * (j + 0.5) / NA));
     sin_.push_back(std::sin(2 * kPi * (j + 0.5) / NA));
   }
+}
+
+bool Detector::Listed(std::uint32_t code) const {
+  const auto& known = options_.known_codes;
+  return known.empty() || std::binary_search(known.begin(), known.end(), code);
 }
 
 const DetectionResult& Detector::Detect(const ImageView<std::uint8_t>& image) { return Process(image); }
@@ -523,6 +534,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       Split(image, c, i + 1);
     }
   }
+  ReadPastNeighbours(image);
   DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
     // Something bright in the window (a neighbour's ring reaching in, a cable tie) pulls the
@@ -562,10 +574,10 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
   constexpr double kHiddenRho = 2.4, kBeyondRho = 3.3;
   const int N = options_.bits, NS = 8, NA = N * NS;
   for (Candidate& c : cands_) {
-    if (c.t.id < 0) continue;
+    if (!c.read) continue;
     const Affine aff(c.t);
     const double reach = kBeyondRho * c.t.a;
-    std::uint32_t unknown = 0;  // sectors whose bit the image may not show
+    std::uint32_t unknown = c.unknown;  // sectors whose bit the image may not show
     for (const Candidate& o : cands_) {
       if (&o == &c) continue;
       const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
@@ -580,14 +592,15 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
       // flipped: partly covered, the rest shows the true bit and the consistency test fails.
       const double extent_rho = (o.t.coded ? kRingOuter : kPlainGround) + 1.0 / o.t.b;
-      std::uint32_t covered = 0;  // sectors whose core o's sticker may hide
+      std::uint32_t covered = 0;  // sectors whose core o's sticker may hide (and not yet unknown)
       for (int k = 0; k < N && reaches; ++k) {
+        if ((unknown >> k) & 1) continue;
         bool core = true;
         for (int i = 2; i < NS - 2 && core; ++i) {
           const int j = Wrap(c.phase + NS * k + i, NA);
-          for (const double rho : {2.25, 2.5, 2.75}) {
+          for (int p = 0; p < 3; ++p) {
             double x, y;
-            aff.Map(rho, cos_[j], sin_[j], &x, &y);
+            aff.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
             core = core && other.Rho2(x, y) < extent_rho * extent_rho;
           }
         }
@@ -614,21 +627,44 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     // Valid codes have an even number of bits, so one unknown sector (a glint across the ring,
     // a sector hidden by a neighbour) always leaves one; two often leave two.
     bool doubtful = __builtin_popcount(unknown) > 8;
-    if (unknown && !doubtful) {
+    if (!doubtful && (unknown || !options_.known_codes.empty())) {
       std::uint32_t code = 0;
       int valid = 0;
       for (std::uint32_t s = unknown; valid < 2; s = (s - 1) & unknown) {
         const std::uint32_t w = CodeFromWord((c.word & ~unknown) | s, N);
-        if (IsValidCode(w, N) && (!valid || w != code)) code = w, ++valid;
+        if (IsValidCode(w, N) && Listed(w) && (!valid || w != code)) code = w, ++valid;
         if (!s) break;
       }
       doubtful = valid != 1;
       if (!doubtful) c.t.id = code;
+      else if (!unknown) ++result_.summary.codes_unlisted;
     }
     if (doubtful) {
       c.t.id = -1;
       ++result_.summary.rings_unread;
     }
+  }
+}
+
+// A ring that Decode could not read, with another target's sticker reaching into it, is read
+// again without the samples that sticker may cover (Decode).
+template <typename T>
+void Detector::ReadPastNeighbours(const ImageView<T>& im) {
+  if (!options_.decode) return;
+  for (std::size_t i = 0; i < cands_.size(); ++i) {
+    Candidate& c = cands_[i];
+    if (!c.t.coded || c.read || c.t.b < options_.min_decode_radius_px) continue;
+    const double reach = kProfileRho[4] * c.t.a;
+    near_.clear();
+    for (std::size_t j = 0; j < cands_.size(); ++j) {
+      const Target& o = cands_[j].t;
+      const double extent = (o.coded ? kRingOuter : kPlainGround) * o.a + 2;
+      if (j != i && std::abs(o.x - c.t.x) < reach + extent && std::abs(o.y - c.t.y) < reach + extent)
+        near_.push_back(static_cast<int>(j));
+    }
+    if (near_.empty()) continue;
+    Decode(im, &c, near_.data(), static_cast<int>(near_.size()));
+    if (c.read) --result_.summary.rings_unread;
   }
 }
 
@@ -692,7 +728,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
     q -= std::floor(q / NA) * NA;
     const int k = std::min(static_cast<int>(q / NS), N - 1);
     const double w = q - NS * k;
-    if (w < 2 || w > NS - 2) return 0;  // the core, samples 2..NS − 3 as in Decode
+    if (w < 2 || w > NS - 2 || ((x.unknown >> k) & 1)) return 0;  // the core, samples 2..NS − 3 as in Decode
     return ((x.word >> k) & 1) ? 1 : -1;
   };
   const Affine af(front.t), ab(back.t);
@@ -747,7 +783,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
   for (int p = 0; p < 3; ++p)
     for (int j = 0; j < NA; ++j) {
       double x, y;
-      ab.Map(2.25 + 0.25 * p, cos_[j], sin_[j], &x, &y);
+      ab.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
       signed char l = 0;
       if (InFrame(im, x, y)) {
         const double v = Sample(im, x, y);
@@ -785,6 +821,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
 template <typename T>
 void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
   Decode(image, cand);
+  if (cand->t.coded && options_.decode && !cand->read) ++result_.summary.rings_unread;
   cands_.push_back(*cand);
   if (!cand->t.coded) return;
   const Affine aff(cand->t);
@@ -1237,14 +1274,42 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
 // dark level is the median of the annulus and the outside (3.45r); the outside itself may hold
 // parts of a neighbour's ring (targets on the samples are that close) or an occluder next to
 // the target, so it is not tested.
+// With neighbours (`near`, indices into cands_), the samples inside their stickers (1.5 px of
+// blur added) are left out: outside them the image shows this ring whichever is in front, or
+// with both patterns drawn over each other. A sector with under kMinShown of its 12 core
+// samples left, or none at 2.5r, is unknown (cand->unknown): DropDoubtfulCodes completes it.
+// Without neighbours nothing is left out. The caller counts an unread ring.
 template <typename T>
-void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
+void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, int n_near) {
+  constexpr int kMinShown = 4;
   Target& t = cand->t;
   const int N = options_.bits, NS = 8, NA = N * NS;
-  constexpr int kProfiles = 5;  // code ring at 3 radii, then the annulus and the outside
-  static const double kRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
   ring_.resize((kProfiles + 1) * NA);  // and one by the ring's inner edge (below)
   const Affine aff(t);
+  // Nothing bright in the annulus, up to 1.5 px inside the ring: a plain target raised over the
+  // ring, its dot in the ring's band, reads as a 1 sector (a wrong ID in 3000 fresh frames).
+  const double rho_in = std::max(kProfileRho[3], 2.0 - 1.5 / t.b);
+  const std::uint8_t* mask = nullptr;  // per sample of ring_: left out
+  if (n_near > 0) {
+    ring_mask_.assign((kProfiles + 1) * NA, 0);
+    bool any = false;
+    for (int i = 0; i < n_near; ++i) {
+      const Target& o = cands_[near[i]].t;
+      const Affine other(o);
+      const double ext = (o.coded ? kRingOuter : kPlainGround) + 1.5 / o.b;
+      for (int p = 0; p <= kProfiles; ++p)
+        for (int j = 0; j < NA; ++j) {
+          double x, y;
+          aff.Map(p < kProfiles ? kProfileRho[p] : rho_in, cos_[j], sin_[j], &x, &y);
+          const bool covered = other.Rho2(x, y) < ext * ext;
+          ring_mask_[p * NA + j] |= covered;
+          any = any || covered;
+        }
+    }
+    if (!any) return;
+    mask = ring_mask_.data();
+  }
+  const auto shown = [&](int p, int j) { return !mask || !mask[p * NA + j]; };
   // The whole code ring (to 3r) must be in the frame to be read; samples further out may not be.
   const auto within = [&](double rho) {
     const double ex = rho * std::hypot(aff.m00, aff.m01), ey = rho * std::hypot(aff.m10, aff.m11);
@@ -1261,14 +1326,16 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     double x[4], y[4];
     bool ok[4];
     for (int k = 0; k < 4; ++k) {
-      aff.Map(kRho[1], cos_[j + k], sin_[j + k], &x[k], &y[k]);
+      aff.Map(kProfileRho[1], cos_[j + k], sin_[j + k], &x[k], &y[k]);
       ok[k] = inside || InFrame(im, x[k], y[k]);
       if (!ok[k]) x[k] = y[k] = 0;
     }
     float v[4];
     Sample4(im, x, y, v);
-    for (int k = 0; k < 4; ++k)
-      if (ok[k]) brightest = std::max(brightest, samples_[m++] = prof[j + k] = v[k]);
+    for (int k = 0; k < 4; ++k) {
+      prof[j + k] = v[k];
+      if (ok[k] && shown(1, j + k)) brightest = std::max(brightest, samples_[m++] = v[k]);
+    }
   }
   if (m < NA / 4) return;
   const double dot = t.peak - t.background;
@@ -1278,16 +1345,12 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   if (ring_hi - t.background < options_.min_ring_contrast * dot) return;
   t.coded = true;
   DetectionSummary& s = result_.summary;
-  if (!options_.decode) return;
-  if (!inside || t.b < options_.min_decode_radius_px) {
-    ++s.rings_unread;
-    return;
-  }
-  const bool outside_in = within(kRho[4]);
+  if (!options_.decode || !inside || t.b < options_.min_decode_radius_px) return;
+  const bool outside_in = within(kProfileRho[4]);
   static const int kRest[4] = {0, 2, 3, 4};
   for (int j = 0; j < NA; ++j) {
     double x[4], y[4];
-    for (int k = 0; k < 4; ++k) aff.Map(kRho[kRest[k]], cos_[j], sin_[j], &x[k], &y[k]);
+    for (int k = 0; k < 4; ++k) aff.Map(kProfileRho[kRest[k]], cos_[j], sin_[j], &x[k], &y[k]);
     const bool out_ok = outside_in || InFrame(im, x[3], y[3]);  // the outside may leave the frame
     if (!out_ok) x[3] = y[3] = 0;
     float v[4];
@@ -1296,8 +1359,9 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     if (!out_ok) ring_[4 * NA + j] = std::numeric_limits<float>::quiet_NaN();
   }
   m = 0;
-  for (int j = 0; j < 2 * NA; ++j)
-    if (!std::isnan(ring_[3 * NA + j])) samples_[m++] = ring_[3 * NA + j];
+  for (int j = 0; j < 2 * NA; ++j)  // the annulus and the outside
+    if (!std::isnan(ring_[3 * NA + j]) && shown(3, j)) samples_[m++] = ring_[3 * NA + j];
+  if (m < NA / 4) return;
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
   // Occluders in front of the target (not retro-reflective) are darker than the background
@@ -1307,30 +1371,26 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
   // averaged over arcs of 2 px; a sector is hidden if a quarter of its core is below (not its
   // mean: the blur of a bright sliver beside the occluder lifts it).
   const double hidden = OccluderLevel(t.background, contrast, s.noise_sigma);
-  const float* annulus = ring_.data() + 3 * NA;
+  float* annulus = ring_.data() + 3 * NA;
   const int arc = std::clamp(static_cast<int>(std::ceil(2.0 * NA / (2 * kPi * 1.5 * t.b))), 1, NA / 4);
-  // Nothing bright in the annulus, up to 1.5 px inside the ring: a plain target raised over the
-  // ring, its dot in the ring's band, reads as a 1 sector (a wrong ID in 3000 fresh frames).
-  const double rho_in = std::max(kRho[3], 2.0 - 1.5 / t.b);
   float* inner = ring_.data() + kProfiles * NA;
   for (int j = 0; j < NA; j += 4) {
     double x[4], y[4];
     for (int k = 0; k < 4; ++k) aff.Map(rho_in, cos_[j + k], sin_[j + k], &x[k], &y[k]);
     Sample4(im, x, y, inner + j);
   }
+  if (mask)  // left out: neither bright nor an occluder
+    for (int j = 0; j < NA; ++j) {
+      if (mask[3 * NA + j]) annulus[j] = static_cast<float>(dark);
+      if (mask[kProfiles * NA + j]) inner[j] = static_cast<float>(dark);
+    }
   const double bright = dark + 0.3 * contrast;
   double run = 0;
   for (int j = 0; j < NA + arc; ++j) {
     const float v = annulus[Wrap(j, NA)];
-    if (j < NA && (v > bright || inner[j] > bright)) {
-      ++s.rings_unread;
-      return;
-    }
+    if (j < NA && (v > bright || inner[j] > bright)) return;
     run += v - (j >= arc ? annulus[j - arc] : 0.0f);
-    if (j >= arc - 1 && run < arc * hidden) {
-      ++s.rings_unread;
-      return;
-    }
+    if (j >= arc - 1 && run < arc * hidden) return;
   }
   // Phase: sector k covers samples [o + NS k, o + NS (k+1)); its core skips 2 at each end.
   int best_o = 0;
@@ -1339,40 +1399,48 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand) {
     double score = 0;
     for (int k = 0; k < N; ++k) {
       double sum = 0;
-      for (int i = 2; i < NS - 2; ++i) sum += prof[Wrap(o + NS * k + i, NA)];
-      score += std::abs(sum / (NS - 4) - mid);
+      int n = 0;
+      for (int i = 2; i < NS - 2; ++i) {
+        const int j = Wrap(o + NS * k + i, NA);
+        if (shown(1, j)) sum += prof[j], ++n;
+      }
+      if (n) score += std::abs(sum / n - mid);
     }
     if (score > best_score) best_score = score, best_o = o;
   }
   const double margin = 0.2 * contrast;
-  std::uint32_t word = 0;
+  std::uint32_t word = 0, unknown = 0;
   for (int k = 0; k < N; ++k) {
     double sum = 0;
-    for (int i = 2; i < NS - 2; ++i) sum += prof[Wrap(best_o + NS * k + i, NA)];
-    const bool bit = sum / (NS - 4) > mid;
-    int below = 0;
+    int n = 0;
+    for (int i = 2; i < NS - 2; ++i) {
+      const int j = Wrap(best_o + NS * k + i, NA);
+      if (shown(1, j)) sum += prof[j], ++n;
+    }
+    if (!n) {
+      unknown |= 1u << k;
+      continue;
+    }
+    const bool bit = sum / n > mid;
+    int below = 0, core = 0;
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
-        const double v = ring_[p * NA + Wrap(best_o + NS * k + i, NA)];
+        const int j = Wrap(best_o + NS * k + i, NA);
+        if (!shown(p, j)) continue;
+        const double v = ring_[p * NA + j];
         const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
-        if (bit ? v < mid + m : v > mid - m) {
-          ++s.rings_unread;
-          return;
-        }
+        if (bit ? v < mid + m : v > mid - m) return;
         below += v < hidden;
+        ++core;
       }
-    if (4 * below >= 3 * (NS - 4)) {
-      ++s.rings_unread;
-      return;
-    }
-    if (bit) word |= 1u << k;
+    if (below && 4 * below >= core) return;
+    if (core < kMinShown) unknown |= 1u << k;
+    else if (bit) word |= 1u << k;
   }
   const std::uint32_t code = CodeFromWord(word, N);
-  if (!IsValidCode(code, N)) {
-    ++s.rings_unread;
-    return;
-  }
-  t.id = code;
+  if (!unknown && !IsValidCode(code, N)) return;
+  if (!unknown) t.id = code;
+  cand->unknown = unknown;
   cand->read = true;
   cand->phase = best_o;
   cand->word = word;

@@ -39,6 +39,11 @@ struct DetectionOptions {
   double min_ring_contrast = 0.35;    // ring brightness / dot brightness to count as a ring
   bool correct_perspective = false;   // of coded targets, from the code ring's inner edge (docs/detection.md: too noisy yet)
   std::string centre_method = "centroid";  // "centroid" (gray-weighted) or "ellipse" (edge fit)
+  // The codes that can be in view (a field file's), each valid for `bits`; empty: any valid code.
+  // A ring read as another code gets no ID, and bits the image does not show are completed
+  // only to listed codes. Only if the list is complete: an unlisted target whose code differs
+  // from a listed one in hidden sectors only would be given the listed one.
+  std::vector<std::uint32_t> known_codes;
 
   void Check() const;
 };
@@ -62,7 +67,8 @@ struct DetectionSummary {
   int rejected_shape = 0;    // not elliptic (glints, merged blobs, arcs, cable ties)
   int rejected_context = 0;  // elliptic, but next to an occluder or with something bright in its window
   int ring_segments = 0;     // components suppressed as parts of a code ring
-  int rings_unread = 0;      // rings seen but not read (cut, occluded, ambiguous, invalid)
+  int rings_unread = 0;      // rings seen but not read (cut, occluded, ambiguous, invalid, unlisted)
+  int codes_unlisted = 0;    // ... of which read whole as a valid code not in known_codes
   int targets = 0;
   int coded = 0;             // targets with an ID
   double noise_sigma = 0;    // DN
@@ -122,19 +128,22 @@ class Detector {
     std::uint32_t word;     // the bits as read, sector 0 first
     double ring_contrast;   // DN
     double ring_mid;        // DN, between the ring's dark and bright levels
-    bool read = false;      // the ring was read (its ID may be dropped later)
+    bool read = false;      // the ring was read (its ID may be dropped or completed later)
+    std::uint32_t unknown = 0;  // sectors a neighbour's pattern may cover, left unread (see Decode)
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
   template <typename T> void Background(const ImageView<T>& image);
   template <typename T> void Segment(const ImageView<T>& image);
   template <typename T> bool Measure(const ImageView<T>& image, const Component& c, Candidate* out);
-  template <typename T> void Decode(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void Decode(const ImageView<T>& image, Candidate* cand, const int* near = nullptr, int n_near = 0);
   template <typename T> void Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next);
   template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
   template <typename T> double Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
+  template <typename T> void ReadPastNeighbours(const ImageView<T>& image);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
+  bool Listed(std::uint32_t code) const;
   template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
   template <typename T> bool Confirmed(const ImageView<T>& image, const Candidate& c, const Candidate& o, int k) const;
   double BackgroundAt(double x, double y) const;
@@ -165,6 +174,8 @@ class Detector {
   bool shape_rejected_ = false;
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
+  std::vector<std::uint8_t> ring_mask_;  // of Decode: samples a neighbour's pattern may cover
+  std::vector<int> near_;  // of ReadPastNeighbours: the candidates near one
   std::vector<double> cos_, sin_;  // ring sample directions
   struct EdgeRay {
     double t, row[4];  // crossing, and its row of the least-squares system

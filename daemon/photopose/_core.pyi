@@ -58,6 +58,7 @@ class DetectionSummary:
     rejected_context: int
     ring_segments: int
     rings_unread: int
+    codes_unlisted: int
     targets: int
     coded: int
     noise_sigma: float

@@ -47,6 +47,14 @@ class TargetField:
     def __len__(self) -> int:
         return len(self.ids)
 
+    def codes(self, bits: int = 14) -> list[int]:
+        """The ids that are valid `bits`-bit codes: the coded targets (SPEC.md §4: plain
+        targets' ids do not collide with code values)."""
+        from photopose import valid_codes
+
+        valid = set(valid_codes(bits))
+        return [int(i) for i in self.ids if int(i) in valid]
+
 
 def _read_table(path: str | os.PathLike, required: list[str], optional: list[str]) -> tuple[list[str], list[tuple[int, dict[str, str]]]]:
     path = os.fspath(path)

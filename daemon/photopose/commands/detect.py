@@ -1,5 +1,6 @@
-"""`photopose detect IMAGE [--bits N] [--json] [--overlay OUT.png]`: the targets of one frame
-(SPEC.md §5), optionally drawn over the frame for a person to check."""
+"""`photopose detect IMAGE [--bits N] [--field FIELD] [--json] [--overlay OUT.png]`: the targets of
+one frame (SPEC.md §5), optionally drawn over the frame for a person to check. With a field file
+only its codes are read (docs/detection.md, "Codes of a known field")."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ def register(sub) -> None:
     p = sub.add_parser("detect", help="find the targets (centres, ellipses, ring codes) in an image")
     p.add_argument("image", metavar="IMAGE", help="8- or 16-bit mono PNG or TIFF")
     p.add_argument("--bits", type=int, default=14, choices=range(8, 21, 2), metavar="N", help="bits of the ring code (even, 8..20; default 14)")
+    p.add_argument("--field", metavar="FIELD", help="target field CSV: read only its codes, and complete hidden bits to them")
     p.add_argument("--overlay", metavar="OUT.png", help="write the frame with centres, ellipses and IDs drawn")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
@@ -60,14 +62,25 @@ def overlay(image: np.ndarray, det) -> np.ndarray:
     return out
 
 
+def field_codes(path: str, bits: int) -> list[int]:
+    """The codes of a field file; InputError if it has none."""
+    from photopose.io import read_field
+
+    codes = read_field(path).codes(bits)
+    if not codes:
+        raise InputError(path, f"no id is a valid {bits}-bit code: --field needs the coded targets", field="id")
+    return codes
+
+
 def run(args) -> int:
     from photopose import detect
     from photopose.cli import emit
     from photopose.imageio import read_image, write_image
 
+    known = field_codes(args.field, args.bits) if args.field else None
     image = read_image(args.image)
     try:
-        det = detect(image, bits=args.bits)
+        det = detect(image, bits=args.bits, known_codes=known)
     except ValueError as e:
         raise InputError(args.image, str(e)) from None
     if args.overlay:
@@ -75,8 +88,11 @@ def run(args) -> int:
     targets = targets_json(det)
     s = det.summary
     data = {"image": args.image, "bits": args.bits, "targets": targets, "n_targets": len(targets), "n_coded": s.coded}
+    if args.field:
+        data |= {"field": args.field, "n_unlisted": s.codes_unlisted}
+    unlisted = f", {s.codes_unlisted} rings read as codes not in {args.field}" if args.field else ""
     lines = [
-        f"{args.image}: {len(targets)} targets, {s.coded} coded (N={args.bits}); "
+        f"{args.image}: {len(targets)} targets, {s.coded} coded (N={args.bits}){unlisted}; "
         f"background {s.background_median:.1f} DN, noise {s.noise_sigma:.2f} DN",
         f"  {'id':>6} {'x':>10} {'y':>10} {'a':>7} {'b':>7} {'angle':>7} {'area':>7} {'peak':>7}",
     ]
