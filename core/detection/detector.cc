@@ -81,6 +81,8 @@ constexpr double kMinMomentFill = 0.95;
 // dot's dark ground is taken to reach 2r (as the renderer draws it).
 constexpr double kRingOuter = 3.0;
 constexpr double kPlainGround = 2.0;
+// How far a target's sticker reaches, in its ρ units: what it hides of a target behind it.
+inline double StickerRho(const Target& t) { return t.coded ? kRingOuter : kPlainGround; }
 // Decode's profiles: the code ring at 3 radii, then the annulus and the outside.
 constexpr int kProfiles = 5;
 constexpr double kProfileRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
@@ -580,18 +582,18 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     std::uint32_t unknown = c.unknown;  // sectors whose bit the image may not show
     for (const Candidate& o : cands_) {
       if (&o == &c) continue;
-      const double extent = (o.t.coded ? kRingOuter : kPlainGround) * o.t.a;
+      const double extent = StickerRho(o.t) * o.t.a;
       if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
       const Affine other(o.t);
       bool reaches = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
       for (int k = 0; k < kAround && !reaches; ++k) {
         double x, y;
-        other.Map(o.t.coded ? kRingOuter : kPlainGround, unit[k], unit[kAround + k], &x, &y);
+        other.Map(StickerRho(o.t), unit[k], unit[kAround + k], &x, &y);
         reaches = aff.Rho(x, y) < kHiddenRho;
       }
       // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
       // flipped: partly covered, the rest shows the true bit and the consistency test fails.
-      const double extent_rho = (o.t.coded ? kRingOuter : kPlainGround) + 1.0 / o.t.b;
+      const double extent_rho = StickerRho(o.t) + 1.0 / o.t.b;
       std::uint32_t covered = 0;  // sectors whose core o's sticker may hide (and not yet unknown)
       for (int k = 0; k < N && reaches; ++k) {
         if ((unknown >> k) & 1) continue;
@@ -658,7 +660,7 @@ void Detector::ReadPastNeighbours(const ImageView<T>& im) {
     near_.clear();
     for (std::size_t j = 0; j < cands_.size(); ++j) {
       const Target& o = cands_[j].t;
-      const double extent = (o.coded ? kRingOuter : kPlainGround) * o.a + 2;
+      const double extent = StickerRho(o) * o.a + 2;
       if (j != i && std::abs(o.x - c.t.x) < reach + extent && std::abs(o.y - c.t.y) < reach + extent)
         near_.push_back(static_cast<int>(j));
     }
@@ -677,7 +679,7 @@ bool Detector::Confirmed(const ImageView<T>& im, const Candidate& c, const Candi
   constexpr int kMinConfirm = 4, kSteps = 16;
   const int N = options_.bits, NS = 8;
   const Affine aff(c.t), other(o.t);
-  const double m = EdgeMargin(c.t.b), beyond = (o.t.coded ? kRingOuter : kPlainGround) + kEdgePx / o.t.b;
+  const double m = EdgeMargin(c.t.b), beyond = StickerRho(o.t) + kEdgePx / o.t.b;
   const double margin = 0.2 * c.ring_contrast;
   const double occluded = OccluderLevel(c.t.background, c.ring_contrast, result_.summary.noise_sigma);
   const bool bit = (c.word >> k) & 1;
@@ -732,7 +734,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
     return ((x.word >> k) & 1) ? 1 : -1;
   };
   const Affine af(front.t), ab(back.t);
-  const double back_outer = back.t.coded ? kRingOuter : kPlainGround;
+  const double back_outer = StickerRho(back.t);
   const double ef = kRingOuter * front.t.a, eb = back_outer * back.t.a;
   const int x0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.x - ef, back.t.x - eb))));
   const int y0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.y - ef, back.t.y - eb))));
@@ -1296,7 +1298,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     for (int i = 0; i < n_near; ++i) {
       const Target& o = cands_[near[i]].t;
       const Affine other(o);
-      const double ext = (o.coded ? kRingOuter : kPlainGround) + 1.5 / o.b;
+      const double ext = StickerRho(o) + 1.5 / o.b;
       for (int p = 0; p <= kProfiles; ++p)
         for (int j = 0; j < NA; ++j) {
           double x, y;
