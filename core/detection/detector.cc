@@ -539,6 +539,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   ReadPastNeighbours(image);
   DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
+    s.rings_unread += c.t.coded && options_.decode && c.t.id < 0;
     // Something bright in the window (a neighbour's ring reaching in, a cable tie) pulls the
     // centroid off the conic centre: up to 0.33 px for a target half behind a raised one, whose
     // conic centre is then right (≤ 0.01 px); beyond 1 px (cable ties: 1.2–1.5 px) neither is.
@@ -641,10 +642,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       if (!doubtful) c.t.id = code;
       else if (!unknown) ++result_.summary.codes_unlisted;
     }
-    if (doubtful) {
-      c.t.id = -1;
-      ++result_.summary.rings_unread;
-    }
+    if (doubtful) c.t.id = -1;
   }
 }
 
@@ -666,7 +664,6 @@ void Detector::ReadPastNeighbours(const ImageView<T>& im) {
     }
     if (near_.empty()) continue;
     Decode(im, &c, near_.data(), static_cast<int>(near_.size()));
-    if (c.read) --result_.summary.rings_unread;
   }
 }
 
@@ -823,7 +820,6 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
 template <typename T>
 void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
   Decode(image, cand);
-  if (cand->t.coded && options_.decode && !cand->read) ++result_.summary.rings_unread;
   cands_.push_back(*cand);
   if (!cand->t.coded) return;
   const Affine aff(cand->t);
@@ -1280,7 +1276,7 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
 // blur added) are left out: outside them the image shows this ring whichever is in front, or
 // with both patterns drawn over each other. A sector with under kMinShown of its 12 core
 // samples left, or none at 2.5r, is unknown (cand->unknown): DropDoubtfulCodes completes it.
-// Without neighbours nothing is left out. The caller counts an unread ring.
+// Without neighbours nothing is left out.
 template <typename T>
 void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, int n_near) {
   constexpr int kMinShown = 4;
