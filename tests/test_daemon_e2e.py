@@ -108,7 +108,9 @@ def test_cell_answers_and_faults(cell, tmp_path, arun):
                     np.testing.assert_allclose(np.array(r.correction[:3]), c.commanded[i].t - measured.t, atol=2e-3)
                     assert r.points >= 6 and 0 < r.rms_px < 0.5 and all(0 < s < 0.1 for s in r.sigma)
 
-                # status page and `photopose status`, while it runs
+                # status page and `photopose status`, while it runs. An answer's latency is
+                # recorded once its writes are confirmed, which the PLC may see before.
+                await until(lambda: len(daemon.latency_ms) == 3)
                 base = f"http://127.0.0.1:{daemon.status_port}"
                 status, ctype, body = await asyncio.to_thread(get, base + "/status.json")
                 snap = json.loads(body)
