@@ -13,6 +13,7 @@ class Match:
     errors: np.ndarray  # detected − true centre, px, one row per matched target
     wrong_ids: list = field(default_factory=list)  # (true id, reported id)
     unread_coded: list = field(default_factory=list)  # true ids of coded targets found without ID
+    decoded: list = field(default_factory=list)  # true ids of coded targets found with their ID
     missed: list = field(default_factory=list)  # true ids not found
     false_positives_inside: list = field(default_factory=list)  # (x, y, id) of detections far from any target
     n_coded: int = 0
@@ -47,6 +48,7 @@ def match(det, truth: list[dict], shape: tuple[int, int], radius_px: float = 2.0
                 m.wrong_ids.append((t["id"], got))
             else:
                 m.n_decoded += 1
+                m.decoded.append(t["id"])
         elif got >= 0:
             m.wrong_ids.append((t["id"], got))
     m.errors = np.array(errs).reshape(-1, 2)
@@ -68,6 +70,7 @@ class RenderedStats:
     n_coded: int = 0  # fully visible coded targets with r >= 4 px
     n_decoded: int = 0
     n_occluded_coded: int = 0
+    decoded_partly_hidden: list = field(default_factory=list)  # (frame, id) right IDs of targets not fully visible
     n_visible: int = 0  # fully visible targets (the rows of errors are the ones found)
     detect_ms: list = field(default_factory=list)
 
@@ -109,6 +112,8 @@ def evaluate_rendered(seeds, *, bits: int = 14, field_codes: bool = False, **ren
         stats.n_visible += len(visible)
         everything = match(det, targets, r.image.shape)
         stats.wrong_ids += [(seed, *w) for w in everything.wrong_ids]
+        visible_ids = {t["id"] for t in visible}
+        stats.decoded_partly_hidden += [(seed, i) for i in everything.decoded if i not in visible_ids]
         stats.false_positives += [(seed, *p) for p in everything.false_positives_inside]
         big = [t for t in visible if t["coded"] and t["radius_px"] >= 4.0]
         m = match(det, big, r.image.shape)

@@ -31,12 +31,11 @@ def test_samples_centres_and_ids(samples):
         det = photopose.detect(image, bits=truth["bits"])
         m = match(det, frame["targets"], image.shape)
         assert m.wrong_ids == [], f"{frame['image']}: wrong IDs {m.wrong_ids}"
-        # Every coded target whose pattern is in the frame (the truth lists only those), 2045 of
-        # sample0 with a glint across its ring too; but not sample1's 459 and 1303, whose rings
-        # overlap, each showing bright parts of the other in its sectors: read without those,
-        # two valid codes fit each (the field's codes decide, test below).
-        unread_ok = {"sample1.png": {459, 1303}}.get(frame["image"], set())
-        assert set(m.unread_coded) <= unread_ok, f"{frame['image']}: coded targets without ID {m.unread_coded}"
+        # Every coded target whose pattern is in the frame (the truth lists only those): 2045 of
+        # sample0 with a glint across its ring too, and sample1's 459 and 1303, whose rings
+        # overlap, each showing bright parts of the other in its sectors (read without those
+        # samples, then the sectors left unknown from the image between the two patterns).
+        assert m.unread_coded == [], f"{frame['image']}: coded targets without ID {m.unread_coded}"
         assert len(m.missed) <= 1, f"{frame['image']}: targets not found {m.missed}"
         assert m.false_positives_inside == [], f"{frame['image']}: detections that are no target {m.false_positives_inside}"
         errors.append(m.errors)
@@ -52,9 +51,7 @@ def _field_codes(samples):
 
 
 def test_samples_with_the_field_codes_every_ring_read(samples):
-    # sample1's 459 and 1303, read without the samples inside each other's pattern, keep two
-    # unknown sectors, which leave two valid codes each (455 or 459, 739 or 1303): the field
-    # lists one of each.
+    # With the field's codes too: a ring is completed only to a listed code.
     truth = _sample_truth(samples)
     for frame in truth["images"]:
         image = read_image(samples / frame["image"])

@@ -56,6 +56,14 @@ def test_rings_read_despite_noise_and_neighbours_and_refused_when_hidden():
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
 
 
+def test_sectors_under_a_neighbours_sticker_read_where_the_image_shows_them():
+    # Benchmark frames with a ring behind a raised neighbour: 531's 745 and 743's 2043, whose
+    # sectors under the neighbour's sticker show their bit beside it (ShownBit).
+    stats = evaluate_rendered([531, 743])
+    assert {(531, 745), (743, 2043)} <= set(stats.decoded_partly_hidden), stats.decoded_partly_hidden
+    assert stats.wrong_ids == []
+
+
 def test_rings_the_image_leaves_ambiguous_are_read_with_the_field_codes():
     # Benchmark frames whose fully visible rings no image test can read: 191's 753 and 752's
     # 455, in front of a target whose sticker they overlap, both rings dark over the overlap

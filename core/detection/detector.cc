@@ -175,6 +175,7 @@ inline void Sample4(const ImageView<T>& im, const double* x, const double* y, fl
 struct Affine {
   double cx, cy, m00, m01, m10, m11;
   double i00, i01, i10, i11;  // inverse of A
+  Affine() = default;
   Affine(const Target& t) : cx(t.x), cy(t.y) {
     const double c = std::cos(t.angle_rad), s = std::sin(t.angle_rad);
     m00 = c * t.a; m01 = -s * t.b; m10 = s * t.a; m11 = c * t.b;
@@ -194,6 +195,62 @@ struct Affine {
   }
   double Rho(double x, double y) const { return std::sqrt(Rho2(x, y)); }
 };
+
+// A target's pattern at image points: +1 well inside a bright part, −1 well inside a dark part
+// (kEdgePx from edges), 0 elsewhere: on edges, beyond its sticker, on an unread ring or an
+// unknown sector.
+struct Pattern {
+  Affine aff;
+  double margin;
+  bool read;
+  int N, phase;
+  std::uint32_t word, unknown;
+
+  int At(double px, double py, double* rho_out = nullptr) const {
+    const int NS = 8, NA = N * NS;
+    const double dx = px - aff.cx, dy = py - aff.cy;
+    const double u = aff.i00 * dx + aff.i01 * dy, v = aff.i10 * dx + aff.i11 * dy;
+    const double rho = std::sqrt(u * u + v * v);
+    if (rho_out) *rho_out = rho;
+    if (rho < 1 - margin) return 1;
+    if (rho > 1 + margin && rho < 2 - margin) return -1;
+    if (!read || rho < 2 + margin || rho > kRingOuter - margin) return 0;
+    // (u, v) = ρ (cos φ, −sin φ); sample j is at φ = 2π (j + ½) / NA and sector k holds samples
+    // phase + NS k .. + NS − 1, so q below is NS k + (position in the sector, 0..NS).
+    double q = std::atan2(-v, u) / (2 * kPi) * NA - phase;
+    q -= std::floor(q / NA) * NA;
+    const int k = std::min(static_cast<int>(q / NS), N - 1);
+    const double w = q - NS * k;
+    if (w < 2 || w > NS - 2 || ((unknown >> k) & 1)) return 0;  // the core, samples 2..NS − 3 as in Decode
+    return ((word >> k) & 1) ? 1 : -1;
+  }
+};
+
+template <class Cand>
+Pattern PatternOf(const Cand& x, int N) {
+  return {Affine(x.t), EdgeMargin(x.t.b), x.read, N, x.phase, x.word, x.unknown};
+}
+
+// Calls f(x, y) at points well inside sector k of a ring (ρ 2..3, kEdgePx from the sector's and
+// the ring's edges, every 0.5 px radially and at 16 angles) until f returns false.
+template <class F>
+void ForSectorPoints(const Affine& aff, double b, int N, int phase, int k, F&& f) {
+  constexpr int kSteps = 16, NS = 8;
+  const double m = EdgeMargin(b);
+  const double width = 2 * kPi / N, start = 2 * kPi * phase / (N * NS) + width * k;
+  std::array<double, kSteps> cos_w, sin_w, edge;  // edge: sine of the angle to the nearer sector edge
+  for (int q = 0; q < kSteps; ++q) {
+    const double w = (q + 0.5) / kSteps * width;
+    cos_w[q] = std::cos(start + w), sin_w[q] = std::sin(start + w), edge[q] = std::sin(std::min(w, width - w));
+  }
+  for (double rho = 2 + m; rho <= kRingOuter - m; rho += 0.5 / b)
+    for (int q = 0; q < kSteps; ++q) {
+      if (rho * b * edge[q] < kEdgePx) continue;
+      double x, y;
+      aff.Map(rho, cos_w[q], sin_w[q], &x, &y);
+      if (!f(x, y)) return;
+    }
+}
 
 // The pixels [*x0, *x1] of row y with Rho2 <= r2 of an Affine, clipped to 0..width−1; false if
 // none. Rho2 along the row is α·dx² + 2β·dx + γ with dx = x − cx, so the bounds are
@@ -628,9 +685,10 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       }
     }
     // Valid codes have an even number of bits, so one unknown sector (a glint across the ring,
-    // a sector hidden by a neighbour) always leaves one; two often leave two.
+    // a sector hidden by a neighbour) always leaves one; two often leave two. The code comes
+    // from the final word, which ShownBit may have completed after Decode.
     bool doubtful = __builtin_popcount(unknown) > 8;
-    if (!doubtful && (unknown || !options_.known_codes.empty())) {
+    if (!doubtful) {
       std::uint32_t code = 0;
       int valid = 0;
       for (std::uint32_t s = unknown; valid < 2; s = (s - 1) & unknown) {
@@ -640,20 +698,21 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       }
       doubtful = valid != 1;
       if (!doubtful) c.t.id = code;
-      else if (!unknown) ++result_.summary.codes_unlisted;
+      else if (!unknown && IsValidCode(CodeFromWord(c.word, N), N)) ++result_.summary.codes_unlisted;
     }
     if (doubtful) c.t.id = -1;
   }
 }
 
 // A ring that Decode could not read, with another target's sticker reaching into it, is read
-// again without the samples that sticker may cover (Decode).
+// again without the samples that sticker may cover (Decode). A sector left unknown gets its bit
+// back where the image shows it between the stickers (ShownBit); all rings are re-read before
+// any bit is given back, so no result depends on the order of the candidates.
 template <typename T>
 void Detector::ReadPastNeighbours(const ImageView<T>& im) {
   if (!options_.decode) return;
-  for (std::size_t i = 0; i < cands_.size(); ++i) {
-    Candidate& c = cands_[i];
-    if (!c.t.coded || c.read || c.t.b < options_.min_decode_radius_px) continue;
+  const auto gather = [&](std::size_t i) {
+    const Candidate& c = cands_[i];
     const double reach = kProfileRho[4] * c.t.a;
     near_.clear();
     for (std::size_t j = 0; j < cands_.size(); ++j) {
@@ -662,9 +721,71 @@ void Detector::ReadPastNeighbours(const ImageView<T>& im) {
       if (j != i && std::abs(o.x - c.t.x) < reach + extent && std::abs(o.y - c.t.y) < reach + extent)
         near_.push_back(static_cast<int>(j));
     }
+  };
+  for (std::size_t i = 0; i < cands_.size(); ++i) {
+    Candidate& c = cands_[i];
+    c.reread = false;
+    if (!c.t.coded || c.read || c.t.b < options_.min_decode_radius_px) continue;
+    gather(i);
     if (near_.empty()) continue;
     Decode(im, &c, near_.data(), static_cast<int>(near_.size()));
+    c.reread = c.read && c.unknown;
   }
+  for (std::size_t i = 0; i < cands_.size(); ++i) {
+    Candidate& c = cands_[i];
+    if (!c.reread) continue;
+    gather(i);
+    c.shown = c.shown_word = 0;
+    for (int k = 0; k < options_.bits; ++k) {
+      if (!((c.unknown >> k) & 1)) continue;
+      const int bit = ShownBit(im, c, k);
+      if (bit >= 0) c.shown |= 1u << k, c.shown_word |= static_cast<std::uint32_t>(bit) << k;
+    }
+  }
+  for (Candidate& c : cands_)
+    if (c.reread) c.word |= c.shown_word, c.unknown &= ~c.shown;
+}
+
+// The bit of sector k of c's ring, which neighbours' stickers (near_) may cover, from points
+// well inside it (ForSectorPoints): outside every sticker (kEdgePx of blur added) the image
+// shows c whichever target is in front, bright or dark; inside the known dark of every sticker
+// over the point (a neighbour's annulus or read 0 sector), bright shows c in front with a 1
+// there, while dark shows nothing. kMinShown points must show the bit and none the other.
+// Returns 0 or 1, or −1 if the image does not show it (or more than kMaxNear targets are near).
+template <typename T>
+int Detector::ShownBit(const ImageView<T>& im, const Candidate& c, int k) const {
+  constexpr int kMinShown = 4, kMaxNear = 8;
+  const int N = options_.bits;
+  const Affine aff(c.t);
+  std::array<Pattern, kMaxNear> near;
+  std::array<double, kMaxNear> beyond;
+  int n = 0;
+  for (const int j : near_) {
+    const Candidate& o = cands_[j];
+    if (n == kMaxNear) return -1;
+    near[n] = PatternOf(o, N);
+    beyond[n++] = StickerRho(o.t) + kEdgePx / o.t.b;
+  }
+  const double margin = 0.2 * c.ring_contrast;
+  const double occluded = OccluderLevel(c.t.background, c.ring_contrast, result_.summary.noise_sigma);
+  int ones = 0, zeros = 0;
+  ForSectorPoints(aff, c.t.b, N, c.phase, k, [&](double x, double y) {
+    if (!InFrame(im, x, y)) return true;
+    bool under = false, on_dark = true;
+    for (int i = 0; i < n; ++i) {
+      double rho;
+      const int level = near[i].At(x, y, &rho);
+      if (rho >= beyond[i]) continue;
+      under = true;
+      on_dark = on_dark && level < 0;
+    }
+    const double v = Sample(im, x, y);
+    if (v > c.ring_mid + margin) ones += !under || on_dark;
+    else if (!under && v < c.ring_mid - margin && v > occluded) ++zeros;
+    return !(ones && zeros);
+  });
+  if (ones && zeros) return -1;
+  return ones >= kMinShown ? 1 : zeros >= kMinShown ? 0 : -1;
 }
 
 // Whether the part of sector k of c's ring outside o's sticker shows the bit read in its core
@@ -673,27 +794,22 @@ void Detector::ReadPastNeighbours(const ImageView<T>& im) {
 // kMinConfirm points, and none the other level.
 template <typename T>
 bool Detector::Confirmed(const ImageView<T>& im, const Candidate& c, const Candidate& o, int k) const {
-  constexpr int kMinConfirm = 4, kSteps = 16;
-  const int N = options_.bits, NS = 8;
+  constexpr int kMinConfirm = 4;
   const Affine aff(c.t), other(o.t);
-  const double m = EdgeMargin(c.t.b), beyond = StickerRho(o.t) + kEdgePx / o.t.b;
+  const double beyond = StickerRho(o.t) + kEdgePx / o.t.b;
   const double margin = 0.2 * c.ring_contrast;
   const double occluded = OccluderLevel(c.t.background, c.ring_contrast, result_.summary.noise_sigma);
   const bool bit = (c.word >> k) & 1;
-  const double width = 2 * kPi / N, start = 2 * kPi * c.phase / (N * NS) + width * k;
   int confirm = 0;
-  for (double rho = 2 + m; rho <= kRingOuter - m; rho += 0.5 / c.t.b)
-    for (int q = 0; q < kSteps; ++q) {
-      const double w = (q + 0.5) / kSteps * width;
-      if (rho * c.t.b * std::sin(std::min(w, width - w)) < kEdgePx) continue;
-      double x, y;
-      aff.Map(rho, std::cos(start + w), std::sin(start + w), &x, &y);
-      if (!InFrame(im, x, y) || other.Rho(x, y) < beyond) continue;
-      const double v = Sample(im, x, y);
-      if (bit ? v < c.ring_mid - margin : v > c.ring_mid + margin) return false;
-      confirm += bit ? v > c.ring_mid + margin : (v < c.ring_mid - margin && v > occluded);
-    }
-  return confirm >= kMinConfirm;
+  bool contradicted = false;
+  ForSectorPoints(aff, c.t.b, options_.bits, c.phase, k, [&](double x, double y) {
+    if (!InFrame(im, x, y) || other.Rho(x, y) < beyond) return true;
+    const double v = Sample(im, x, y);
+    contradicted = bit ? v < c.ring_mid - margin : v > c.ring_mid + margin;
+    confirm += bit ? v > c.ring_mid + margin : (v < c.ring_mid - margin && v > occluded);
+    return !contradicted;
+  });
+  return !contradicted && confirm >= kMinConfirm;
 }
 
 // Whether the image shows `front` (its ring read) in front of `back` where their stickers
@@ -711,26 +827,8 @@ template <typename T>
 bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Candidate& back) const {
   constexpr int kMinShown = 4, kMinSplit = 8;
   const int N = options_.bits, NS = 8, NA = N * NS;
-  // +1 well inside a bright part of x's pattern, −1 well inside a dark part, 0 elsewhere.
-  const auto pattern = [&](const Candidate& x, const Affine& ax, double px, double py, double* rho_out = nullptr) {
-    const double margin = EdgeMargin(x.t.b);
-    const double dx = px - ax.cx, dy = py - ax.cy;
-    const double u = ax.i00 * dx + ax.i01 * dy, v = ax.i10 * dx + ax.i11 * dy;
-    const double rho = std::sqrt(u * u + v * v);
-    if (rho_out) *rho_out = rho;
-    if (rho < 1 - margin) return 1;
-    if (rho > 1 + margin && rho < 2 - margin) return -1;
-    if (!x.read || rho < 2 + margin || rho > kRingOuter - margin) return 0;
-    // (u, v) = ρ (cos φ, −sin φ); sample j is at φ = 2π (j + ½) / NA and sector k holds samples
-    // phase + NS k .. + NS − 1, so q below is NS k + (position in the sector, 0..NS).
-    double q = std::atan2(-v, u) / (2 * kPi) * NA - x.phase;
-    q -= std::floor(q / NA) * NA;
-    const int k = std::min(static_cast<int>(q / NS), N - 1);
-    const double w = q - NS * k;
-    if (w < 2 || w > NS - 2 || ((x.unknown >> k) & 1)) return 0;  // the core, samples 2..NS − 3 as in Decode
-    return ((x.word >> k) & 1) ? 1 : -1;
-  };
-  const Affine af(front.t), ab(back.t);
+  const Pattern pat_f = PatternOf(front, N), pat_b = PatternOf(back, N);
+  const Affine &af = pat_f.aff, &ab = pat_b.aff;
   const double back_outer = StickerRho(back.t);
   const double ef = kRingOuter * front.t.a, eb = back_outer * back.t.a;
   const int x0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.x - ef, back.t.x - eb))));
@@ -742,11 +840,10 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
   int shown = 0, hidden = 0;
   for (int y = y0; y <= y1; ++y)
     for (int x = x0; x <= x1; ++x) {
-      double rho_b;
-      const int pf = pattern(front, af, x, y);
+      if (ab.Rho(x, y) >= back_outer) continue;  // first: At's sector lookup costs an atan2
+      const int pf = pat_f.At(x, y);
       if (pf == 0) continue;
-      const int pb = pattern(back, ab, x, y, &rho_b);
-      if (rho_b >= back_outer) continue;
+      const int pb = pat_b.At(x, y);
       const double v = im.data[static_cast<std::ptrdiff_t>(y) * im.stride + x];
       if (pf > 0 ? v < thr_f - margin_f : v > thr_f + margin_f) return false;
       if (pb != -pf) continue;
@@ -767,7 +864,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
       if (!InFrame(im, x, y)) continue;
       const double v = Sample(im, x, y);
       bright = bright || v > thr_f + margin_f;
-      dark = dark || (v < thr_f - margin_f && v > occluded && pattern(front, af, x, y) < 0);
+      dark = dark || (v < thr_f - margin_f && v > occluded && pat_f.At(x, y) < 0);
     }
     split += bright && dark;
   }

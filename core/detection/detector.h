@@ -130,6 +130,8 @@ class Detector {
     double ring_mid;        // DN, between the ring's dark and bright levels
     bool read = false;      // the ring was read (its ID may be dropped or completed later)
     std::uint32_t unknown = 0;  // sectors a neighbour's pattern may cover, left unread (see Decode)
+    bool reread = false;        // read by ReadPastNeighbours with sectors unknown
+    std::uint32_t shown = 0, shown_word = 0;  // of those, the ones ShownBit gave back, and their bits
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
@@ -145,6 +147,7 @@ class Detector {
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   bool Listed(std::uint32_t code) const;
   template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
+  template <typename T> int ShownBit(const ImageView<T>& image, const Candidate& c, int k) const;
   template <typename T> bool Confirmed(const ImageView<T>& image, const Candidate& c, const Candidate& o, int k) const;
   double BackgroundAt(double x, double y) const;
   int Find(int i);
@@ -175,7 +178,7 @@ class Detector {
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
   std::vector<std::uint8_t> ring_mask_;  // of Decode: samples a neighbour's pattern may cover
-  std::vector<int> near_;  // of ReadPastNeighbours: the candidates near one
+  std::vector<int> near_;  // of ReadPastNeighbours and ShownBit: the candidates near one
   std::vector<double> cos_, sin_;  // ring sample directions
   struct EdgeRay {
     double t, row[4];  // crossing, and its row of the least-squares system
