@@ -46,8 +46,8 @@ def samples_table() -> None:
                   f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
 
 
-def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False) -> int:
-    print(f"\nrendered frames: sample-like field, random pose, blur σ 0.6–0.9 px, 8 bit ({frames} frames per row, "
+def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False, bits: int = 14) -> int:
+    print(f"\nrendered frames: sample-like field, codes of N = {bits} sectors, random pose, blur σ 0.6–0.9 px, 8-bit pixels ({frames} frames per row, "
           f"seeds from {first_seed} + 1000 × row{', the field codes given' if field_codes else ''})")
     print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'lost':>5} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
     status = 0
@@ -59,7 +59,7 @@ def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False) 
     for k, (name, opts) in enumerate(rows):
         t0 = time.perf_counter()
         first = first_seed + 1000 * k
-        s = evaluate_rendered(range(first, first + frames), field_codes=field_codes, **opts)
+        s = evaluate_rendered(range(first, first + frames), bits=bits, field_codes=field_codes, **opts)
         e = np.hypot(*np.vstack(s.errors).T)
         print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {s.n_lost:>5} {len(s.wrong_ids):>9} "
               f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
@@ -76,6 +76,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=1000)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--field-codes", action="store_true", help="give the detector each frame's field codes")
+    ap.add_argument("--bits", type=int, default=14, help="code sectors N of the rendered fields (even, 8–20)")
     args = ap.parse_args()
     samples_table()
     try:
@@ -83,7 +84,7 @@ def main() -> int:
     except ImportError:
         print("renderer (photopose_mocks.render) not available: rendered-frame rows skipped")
         return 0
-    return rendered_table(args.frames, args.first_seed, args.field_codes)
+    return rendered_table(args.frames, args.first_seed, args.field_codes, args.bits)
 
 
 if __name__ == "__main__":

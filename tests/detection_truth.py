@@ -89,7 +89,9 @@ def evaluate_rendered(seeds, *, bits: int = 14, field_codes: bool = False, **ren
     """Renders a sample-like field from a random pose per seed (blur σ 0.6–0.9 px) and scores
     photopose.detect against the truth: centres of fully visible targets, IDs of every target
     (occluded or cut ones must not get a wrong ID), detections far from any target. With
-    `field_codes` the detector is given the field's codes (known_codes), as from a field file."""
+    `field_codes` the detector is given the field's codes (known_codes), as from a field file.
+    The field's rings have `bits` sectors: 50 coded targets, or all the valid codes there are
+    (13 for 8 bits, 42 for 10), and plain ones to 120 targets."""
     import time
 
     import photopose
@@ -97,9 +99,10 @@ def evaluate_rendered(seeds, *, bits: int = 14, field_codes: bool = False, **ren
 
     stats = RenderedStats()
     camera = scenes.sample_camera()
+    n_coded = min(50, len(scenes.valid_codes(bits)))
     for seed in seeds:
         rng = np.random.default_rng(seed)
-        scene = scenes.sample_like_field(seed=seed)
+        scene = scenes.sample_like_field(seed=seed, bits=bits, n_coded=n_coded, n_plain=120 - n_coded)
         r = render.render_frame(camera, scenes.random_view(rng, scene), scene, seed=seed,
                                 blur_sigma_px=float(rng.uniform(0.6, 0.9)), **render_options)
         t0 = time.perf_counter()

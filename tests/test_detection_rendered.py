@@ -27,6 +27,25 @@ def test_rendered_16_bit():
     assert stats.rms_px < 0.015
 
 
+@pytest.mark.parametrize("bits", [8, 10, 12, 16, 18, 20])
+def test_every_code_length(bits):
+    # Fields whose rings have N sectors (SPEC §3: even, 8–20), read with bits=N; 14 is above.
+    stats = evaluate_rendered(range(2), bits=bits, occluders=3, glints=4, cable_ties=2)
+    assert stats.wrong_ids == [] and stats.unread == [], (stats.wrong_ids, stats.unread)
+    assert stats.false_positives == [] and stats.rms_px < 0.015
+    assert stats.n_coded > (10 if bits == 8 else 50)
+
+
+def test_short_sectors_are_not_reported_as_dots():
+    # 20-sector rings of the benchmark's N = 20 rows whose single sectors were once reported as
+    # plain dots: 21051's beside 392927, split from the arcs around the dot after it was read;
+    # 22031's beside 179195, which found "a ring" around it (the others) and cost 179195 its ID.
+    stats = evaluate_rendered([21051], bits=20, occluders=3, glints=4, cable_ties=2)
+    assert stats.false_positives == [] and stats.wrong_ids == [], (stats.false_positives, stats.wrong_ids)
+    stats = evaluate_rendered([22031], bits=20, occluders=12, glints=8, cable_ties=4)
+    assert stats.false_positives == [] and stats.unread == [] and stats.wrong_ids == [], (stats.false_positives, stats.unread)
+
+
 def test_occluded_rings_get_no_wrong_id():
     # Many occluders: every coded target either decodes to its own ID or gets none.
     stats = evaluate_rendered(range(10, 13), occluders=25)

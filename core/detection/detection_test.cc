@@ -54,7 +54,8 @@ struct Scene {
             bool on = rho <= 1;
             if (word && rho >= 2 && rho <= 3) {
               double phi = std::atan2(-dy, dx) - rot;
-              phi = std::fmod(phi + 8 * kPi, 2 * kPi);
+              phi = std::fmod(phi, 2 * kPi);
+              if (phi < 0) phi += 2 * kPi;
               const int k = static_cast<int>(phi / (2 * kPi) * bits) % bits;
               on = (word >> k) & 1;
             }
@@ -85,6 +86,24 @@ TEST(Detector, PlainAndCodedTargets) {
   EXPECT_NEAR(plain.x, 230.6, 0.02);
   EXPECT_NEAR(plain.y, 150.2, 0.02);
   EXPECT_EQ(r.summary.coded, 1);
+}
+
+TEST(Detector, EveryCodeLength) {
+  // SPEC §3: N even, 8..20. Every tenth valid code of each N, rotated, on a 7 px dot.
+  for (int bits = 8; bits <= 20; bits += 2) {
+    DetectionOptions o;
+    o.bits = bits;
+    Detector det(o);
+    const std::vector<std::uint32_t> codes = ValidCodes(bits);
+    for (std::size_t i = 0; i < codes.size(); i += std::max<std::size_t>(1, codes.size() / 10)) {
+      const std::uint32_t mask = (1u << bits) - 1, code = codes[i];
+      Scene s;
+      s.Target(160.2, 120.4, 7.0, ((code << 3) | (code >> (bits - 3))) & mask, bits, 0.2 + 0.1 * i);
+      const DetectionResult& r = det.Detect(s.View());
+      ASSERT_EQ(r.targets.size(), 1u) << bits << " bits, code " << code;
+      EXPECT_EQ(r.targets[0].id, static_cast<std::int64_t>(code)) << bits << " bits";
+    }
+  }
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

@@ -83,6 +83,10 @@ constexpr double kRingOuter = 3.0;
 constexpr double kPlainGround = 2.0;
 // How far a target's sticker reaches, in its ρ units: what it hides of a target behind it.
 inline double StickerRho(const Target& t) { return t.coded ? kRingOuter : kPlainGround; }
+// A coded target's ring zone, in its ρ units, ends 1 px beyond the ring (its blur above
+// threshold): a segment's centroid lies inside its pixels, a dot beyond is a target of its own
+// (at 3.8r, as until session 4, 8 in 10⁴ fully visible plain dots next to a ring were lost).
+inline double RingZone(const Target& t) { return kRingOuter + std::max(0.1, 1.0 / t.b); }
 // Decode's profiles: the code ring at 3 radii, then the annulus and the outside.
 constexpr int kProfiles = 5;
 constexpr double kProfileRho[kProfiles] = {2.25, 2.5, 2.75, 1.5, 3.45};
@@ -593,6 +597,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
       Split(image, c, i + 1);
     }
   }
+  DropRingSegments();
   ReadPastNeighbours(image);
   DropDoubtfulCodes(image);
   for (Candidate& c : cands_) {
@@ -920,10 +925,7 @@ void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t ne
   cands_.push_back(*cand);
   if (!cand->t.coded) return;
   const Affine aff(cand->t);
-  // The ring zone ends 1 px beyond the ring (its blur above threshold): a segment's centroid
-  // lies inside its pixels, a dot beyond is a target of its own (at 3.8r, as until session 4,
-  // 8 in 10⁴ fully visible plain dots next to a ring were lost).
-  const double zone = kRingOuter + std::max(0.1, 1.0 / cand->t.b), reach = zone * cand->t.a;
+  const double zone = RingZone(cand->t), reach = zone * cand->t.a;
   const auto claim = [&](Component& e) {
     const double ex = e.sum_x / e.area, ey = e.sum_y / e.area;
     if (e.suppressed || std::abs(ex - cand->t.x) > reach || std::abs(ey - cand->t.y) > reach) return;
@@ -932,21 +934,31 @@ void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t ne
   };
   for (std::size_t j = next; j < comp_order_.size(); ++j) claim(comps_[comp_order_[j]]);
   for (std::size_t j = split_next; j < split_comps_.size(); ++j) claim(split_comps_[j]);
-  // A dot from a deferred or split component comes after the compact ring segments around it,
-  // which were measured as dots: they are dropped now, as they would have been claimed.
-  const auto last = cands_.end() - 1;
-  const auto kept = std::remove_if(cands_.begin(), last, [&](const Candidate& o) {
-    if (o.t.coded || std::abs(o.t.x - cand->t.x) > reach || std::abs(o.t.y - cand->t.y) > reach) return false;
-    const double rho = aff.Rho(o.t.x, o.t.y);
-    return rho > 1.2 && rho < zone;
-  });
-  result_.summary.ring_segments += static_cast<int>(last - kept);
-  cands_.erase(kept, last);
 }
 
-// A component that is no ellipse may be a dot merged with its own code ring (steep views,
-// blur across a narrow dark annulus) or with a glint: its half-maximum set, left in
-// blob_mask_ by Measure, is split into 8-connected parts, each measured on its own.
+// Ring segments that were measured as dots are dropped once all components are: a dot from a
+// deferred or split component comes after the compact segments around it, and a segment split
+// from a component that wraps around the dot (arcs on both sides: its centroid is near the
+// centre, so it is not claimed) comes after the dot. Short sectors (16–20 bits) pass as dots,
+// and one amid the ring's other segments may even find "a ring" around it: a smaller coded one
+// without ID inside the zone of a ring read is dropped too.
+void Detector::DropRingSegments() {
+  for (const Candidate& c : cands_) {
+    if (!c.t.coded) continue;
+    const Affine aff(c.t);
+    const double zone = RingZone(c.t), reach = zone * c.t.a;
+    for (Candidate& o : cands_) {
+      if (&o == &c || (o.t.coded && (c.t.id < 0 || o.t.id >= 0 || o.t.a >= c.t.a))) continue;
+      if (std::abs(o.t.x - c.t.x) > reach || std::abs(o.t.y - c.t.y) > reach) continue;
+      const double rho = aff.Rho(o.t.x, o.t.y);
+      o.segment = o.segment || (rho > 1.2 && rho < zone);
+    }
+  }
+  const auto kept = std::remove_if(cands_.begin(), cands_.end(), [](const Candidate& o) { return o.segment; });
+  result_.summary.ring_segments += static_cast<int>(cands_.end() - kept);
+  cands_.erase(kept, cands_.end());
+}
+
 template <typename T>
 void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t next) {
   const int wx0 = c.x0 - 1, wy0 = c.y0 - 1, ww = c.x1 - c.x0 + 3, wh = c.y1 - c.y0 + 3;

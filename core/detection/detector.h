@@ -130,6 +130,7 @@ class Detector {
     double ring_mid;        // DN, between the ring's dark and bright levels
     bool read = false;      // the ring was read (its ID may be dropped or completed later)
     std::uint32_t unknown = 0;  // sectors a neighbour's pattern may cover, left unread (see Decode)
+    bool segment = false;       // a plain one inside a coded one's ring zone (DropRingSegments)
     bool reread = false;        // read by ReadPastNeighbours with sectors unknown
     std::uint32_t shown = 0, shown_word = 0;  // of those, the ones ShownBit gave back, and their bits
   };
@@ -143,6 +144,7 @@ class Detector {
   template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
   template <typename T> double Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
+  void DropRingSegments();
   template <typename T> void ReadPastNeighbours(const ImageView<T>& image);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   bool Listed(std::uint32_t code) const;
