@@ -17,7 +17,10 @@ class Match:
     missed: list = field(default_factory=list)  # true ids not found
     false_positives_inside: list = field(default_factory=list)  # (x, y, id) of detections far from any target
     n_coded: int = 0
-    n_decoded: int = 0
+
+    @property
+    def n_decoded(self) -> int:
+        return len(self.decoded)
 
 
 def match(det, truth: list[dict], shape: tuple[int, int], radius_px: float = 2.0, ignore_near_px: float = 60.0) -> Match:
@@ -47,7 +50,6 @@ def match(det, truth: list[dict], shape: tuple[int, int], radius_px: float = 2.0
             elif got != t["id"]:
                 m.wrong_ids.append((t["id"], got))
             else:
-                m.n_decoded += 1
                 m.decoded.append(t["id"])
         elif got >= 0:
             m.wrong_ids.append((t["id"], got))

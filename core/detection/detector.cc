@@ -729,26 +729,22 @@ void Detector::ReadPastNeighbours(const ImageView<T>& im) {
   };
   for (std::size_t i = 0; i < cands_.size(); ++i) {
     Candidate& c = cands_[i];
-    c.reread = false;
     if (!c.t.coded || c.read || c.t.b < options_.min_decode_radius_px) continue;
     gather(i);
     if (near_.empty()) continue;
     Decode(im, &c, near_.data(), static_cast<int>(near_.size()));
-    c.reread = c.read && c.unknown;
   }
   for (std::size_t i = 0; i < cands_.size(); ++i) {
     Candidate& c = cands_[i];
-    if (!c.reread) continue;
+    if (!c.read || !c.unknown) continue;  // only a re-read leaves sectors unknown
     gather(i);
-    c.shown = c.shown_word = 0;
     for (int k = 0; k < options_.bits; ++k) {
       if (!((c.unknown >> k) & 1)) continue;
       const int bit = ShownBit(im, c, k);
       if (bit >= 0) c.shown |= 1u << k, c.shown_word |= static_cast<std::uint32_t>(bit) << k;
     }
   }
-  for (Candidate& c : cands_)
-    if (c.reread) c.word |= c.shown_word, c.unknown &= ~c.shown;
+  for (Candidate& c : cands_) c.word |= c.shown_word, c.unknown &= ~c.shown;
 }
 
 // The bit of sector k of c's ring, which neighbours' stickers (near_) may cover, from points

@@ -131,8 +131,7 @@ class Detector {
     bool read = false;      // the ring was read (its ID may be dropped or completed later)
     std::uint32_t unknown = 0;  // sectors a neighbour's pattern may cover, left unread (see Decode)
     bool segment = false;       // a plain one inside a coded one's ring zone (DropRingSegments)
-    bool reread = false;        // read by ReadPastNeighbours with sectors unknown
-    std::uint32_t shown = 0, shown_word = 0;  // of those, the ones ShownBit gave back, and their bits
+    std::uint32_t shown = 0, shown_word = 0;  // unknown sectors ShownBit gave back, and their bits
   };
 
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
