@@ -46,6 +46,16 @@ def test_short_sectors_are_not_reported_as_dots():
     assert stats.false_positives == [] and stats.unread == [] and stats.wrong_ids == [], (stats.false_positives, stats.unread)
 
 
+def test_a_plain_dot_in_the_ring_band_is_not_read_as_a_sector():
+    # Frames of the N = 18 benchmark rows that gave wrong IDs: a raised plain target's dot in the
+    # ring's band read as a 1 sector, its dark ground hiding 1 sectors beside it, and the word still
+    # valid (22118: 15183 read as 23375; 41056: 15343 read as 14703).
+    stats = evaluate_rendered([22118], bits=18, occluders=12, glints=8, cable_ties=4)
+    assert stats.wrong_ids == [], stats.wrong_ids
+    stats = evaluate_rendered([41056], bits=18, occluders=3, glints=4, cable_ties=2)
+    assert stats.wrong_ids == [], stats.wrong_ids
+
+
 def test_occluded_rings_get_no_wrong_id():
     # Many occluders: every coded target either decodes to its own ID or gets none.
     stats = evaluate_rendered(range(10, 13), occluders=25)

@@ -106,6 +106,39 @@ TEST(Detector, EveryCodeLength) {
   }
 }
 
+TEST(Detector, DotInTheRingBandIsNotReadAsASector) {
+  // A plain dot over an 18-sector ring (0.66r: a 2.5 mm dot, raised, by a 4 mm one), in the band
+  // where a valid code has an isolated 1 sector: read as that sector it completes the code, but it
+  // is 1.4 sectors wide, so its edges lie off the sector boundaries and the ring gets no ID.
+  // Drawn as a sector, the code is read.
+  const int bits = 18;
+  const std::uint32_t mask = (1u << bits) - 1;
+  const double r = 7.0, rot = 0.35, step = 2 * kPi / bits;
+  int tested = 0;
+  for (const std::uint32_t code : ValidCodes(bits)) {
+    if (__builtin_popcount(code) < 4 || tested == 6) continue;
+    int m = -1;  // an isolated 1 sector
+    for (int k = 0; k < bits && m < 0; ++k)
+      if (((code >> k) & 1) && !((code >> ((k + 1) % bits)) & 1) && !((code >> ((k + bits - 1) % bits)) & 1)) m = k;
+    if (m < 0) continue;
+    ++tested;
+    DetectionOptions o;
+    o.bits = bits;
+    Detector det(o);
+    Scene whole;
+    whole.Target(160.2, 120.4, r, code, bits, rot);
+    const DetectionResult& read = det.Detect(whole.View());
+    ASSERT_EQ(read.targets.size(), 1u);
+    EXPECT_EQ(read.targets[0].id, static_cast<std::int64_t>(code)) << code;
+    Scene s;
+    s.Target(160.2, 120.4, r, code & ~(1u << m) & mask, bits, rot);
+    const double phi = rot + (m + 0.5) * step;
+    s.Target(160.2 + 2.6 * r * std::cos(phi), 120.4 - 2.6 * r * std::sin(phi), 0.66 * r, 0, bits, 0);
+    for (const Target& t : det.Detect(s.View()).targets) EXPECT_EQ(t.id, -1) << "code " << code << ", sector " << m;
+  }
+  EXPECT_EQ(tested, 6);
+}
+
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {
   // Reading clockwise would give the mirror code; check the direction with an asymmetric code.
   const int bits = 14;

@@ -497,6 +497,53 @@ bool SkirtAsymmetric(const ImageView<T>& im, const Target& t, double sigma) {
   return amplitude > std::max(kMaxOdd * (t.peak - t.background), 3 * sigma);
 }
 
+// Whether every level change of a read ring lies on a sector boundary, as in the image of a
+// ring of sectors (the blur is symmetric). A plain target raised over the ring, its dot in the
+// ring's band, reads as a 1 run while its dark ground hides the sectors beside it; at 16–20 bits
+// the dot (1.25r across) spans 1.3–1.6 sectors, so its run's edges lie off the boundaries: by
+// 0.24 and 0.26 of a sector in the two wrong IDs of 2400 rendered frames at 18 bits, against at
+// most 0.07 in 24000 fully visible rings read right (N 14–20) and 0.025 on the samples. At each
+// boundary between a known 1 and a known 0 sector, the crossing of mid nearest the boundary
+// (between the last core sample before it and the first after it: one exists) is interpolated on
+// the three profiles and averaged; the mean over the boundaries is the sub-sample phase.
+// Boundaries with a sample left out (a neighbour's sticker) are not tested.
+bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int phase, std::uint32_t word,
+                       std::uint32_t unknown, double mid) {
+  constexpr int NS = 8;
+  constexpr double kMaxOffset = 0.15;  // sectors
+  const int NA = N * NS;
+  double offset[32];  // N <= 20 (Check)
+  int n = 0;
+  for (int k = 0; k < N; ++k) {
+    const int k2 = k + 1 < N ? k + 1 : 0;
+    if (((unknown >> k) & 1) || ((unknown >> k2) & 1) || ((word >> k) & 1) == ((word >> k2) & 1)) continue;
+    const int first = phase + NS * (k + 1);  // sector k2's first sample; the boundary is 0.5 before
+    double sum = 0;
+    bool shown = true;
+    for (int p = 0; p < 3 && shown; ++p) {
+      const float* v = ring + p * NA;
+      double nearest = NS;
+      for (int d = -3; d <= 2; ++d) {
+        const int j0 = Wrap(first + d, NA), j1 = Wrap(first + d + 1, NA);
+        if (mask && (mask[p * NA + j0] || mask[p * NA + j1])) {
+          shown = false;
+          break;
+        }
+        if ((v[j0] - mid) * (v[j1] - mid) > 0 || v[j0] == v[j1]) continue;
+        const double x = d + 0.5 + (v[j0] - mid) / (v[j0] - v[j1]);
+        if (std::abs(x) < std::abs(nearest)) nearest = x;
+      }
+      sum += nearest;
+    }
+    if (shown) offset[n++] = sum / 3;
+  }
+  double phase_residual = 0;
+  for (int i = 0; i < n; ++i) phase_residual += offset[i] / n;
+  for (int i = 0; i < n; ++i)
+    if (std::abs(offset[i] - phase_residual) > kMaxOffset * NS) return false;
+  return true;
+}
+
 }  // namespace
 
 Detector::Detector(const DetectionOptions& options) : options_(options) {
@@ -1540,6 +1587,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
+  if (!EdgesOnBoundaries(ring_.data(), mask, N, best_o, word, unknown, mid)) return;
   const std::uint32_t code = CodeFromWord(word, N);
   if (!unknown && !IsValidCode(code, N)) return;
   if (!unknown) t.id = code;
