@@ -56,6 +56,13 @@ def test_a_plain_dot_in_the_ring_band_is_not_read_as_a_sector():
     assert stats.wrong_ids == [], stats.wrong_ids
 
 
+def test_a_cable_tie_along_the_ring_band_gets_no_wrong_id():
+    # 22927 of the N = 18 rows: a cable tie tangent to 29481's ring, inside the band, made two 0
+    # sectors 1 (read 29487); it is bright beyond the ring only past the 1 sectors it lies over.
+    stats = evaluate_rendered([22927], bits=18, occluders=12, glints=8, cable_ties=4)
+    assert stats.wrong_ids == [], stats.wrong_ids
+
+
 def test_occluded_rings_get_no_wrong_id():
     # Many occluders: every coded target either decodes to its own ID or gets none.
     stats = evaluate_rendered(range(10, 13), occluders=25)

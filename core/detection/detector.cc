@@ -720,9 +720,10 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       }
       if (covered && !InFront(im, c, o)) unknown |= covered;
     }
-    for (int k = 0; k < N; ++k) {  // 1 sectors still bright beyond the ring, unexplained
+    std::uint32_t crossed = 0;  // 1 sectors still bright beyond the ring, unexplained
+    for (int k = 0; k < N; ++k) {
       if (!((c.word >> k) & 1) || ((unknown >> k) & 1)) continue;
-      for (int i = 2; i < NS - 2 && !((unknown >> k) & 1); ++i) {
+      for (int i = 2; i < NS - 2 && !((crossed >> k) & 1); ++i) {
         const int j = Wrap(c.phase + NS * k + i, NA);
         double x, y;
         aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
@@ -733,9 +734,10 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
           const double rho = Affine(o.t).Rho(x, y);
           explained = explained || rho < (o.t.coded ? kRingOuter + 0.1 : 1.5);  // its ring or its dot
         }
-        if (!explained) unknown |= 1u << k;
+        if (!explained) crossed |= 1u << k;
       }
     }
+    unknown |= crossed | OverlaidSectors(im, c, crossed);
     // Valid codes have an even number of bits, so one unknown sector (a glint across the ring,
     // a sector hidden by a neighbour) always leaves one; two often leave two. The code comes
     // from the final word, which ShownBit may have completed after Decode.
@@ -754,6 +756,48 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     }
     if (doubtful) c.t.id = -1;
   }
+}
+
+// What crosses the ring beyond a 1 sector may also lie along it inside the band and make 0
+// sectors 1 there that are not bright beyond it (a cable tie tangent to the ring did, a wrong ID
+// in 6000 frames at 18 bits). Where it lies over the ring it adds to it: from a crossed sector
+// brighter than the ring's median 1 sector by kOverlaid of that level over the dark, the 1
+// sectors next to it that are as bright are unknown too (the tie's run: 1.16–1.32 times; a glint
+// across sample0's 2045: 1.19, its neighbours 0.99; plain dots behind a ring touching its arc:
+// 1.00). (The whole run of every crossed sector cost 3 and 6 fully visible IDs in 300 frames.)
+template <typename T>
+std::uint32_t Detector::OverlaidSectors(const ImageView<T>& im, const Candidate& c, std::uint32_t crossed) const {
+  if (!crossed) return 0;
+  constexpr double kOverlaid = 0.1;
+  const int N = options_.bits, NS = 8, NA = N * NS;
+  const Affine aff(c.t);
+  double level[32];  // mean of each 1 sector's core samples
+  double sorted[32];
+  int n1 = 0;
+  for (int k = 0; k < N; ++k) {
+    level[k] = 0;
+    if (!((c.word >> k) & 1)) continue;
+    int n = 0;
+    for (int p = 0; p < 3; ++p)
+      for (int i = 2; i < NS - 2; ++i) {
+        double x, y;
+        const int j = Wrap(c.phase + NS * k + i, NA);
+        aff.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
+        level[k] += Sample(im, x, y), ++n;  // the whole ring is in the frame (Decode)
+      }
+    sorted[n1++] = level[k] /= n;
+  }
+  std::nth_element(sorted, sorted + n1 / 2, sorted + n1);
+  const double median = sorted[n1 / 2], dark = c.ring_mid - 0.5 * c.ring_contrast;
+  const double limit = median + kOverlaid * (median - dark);
+  std::uint32_t overlaid_sectors = 0;
+  for (int k = 0; k < N; ++k) {
+    if (!((crossed >> k) & 1) || level[k] <= limit) continue;
+    const auto overlaid = [&](int j) { return ((c.word >> j) & 1) && level[j] > limit; };
+    for (int q = 1; q < N && overlaid((k + q) % N); ++q) overlaid_sectors |= 1u << ((k + q) % N);
+    for (int q = 1; q < N && overlaid((k + N - q) % N); ++q) overlaid_sectors |= 1u << ((k + N - q) % N);
+  }
+  return overlaid_sectors;
 }
 
 // A ring that Decode could not read, with another target's sticker reaching into it, is read

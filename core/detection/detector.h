@@ -149,6 +149,7 @@ class Detector {
   bool Listed(std::uint32_t code) const;
   template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
   template <typename T> int ShownBit(const ImageView<T>& image, const Candidate& c, int k) const;
+  template <typename T> std::uint32_t OverlaidSectors(const ImageView<T>& image, const Candidate& c, std::uint32_t crossed) const;
   template <typename T> bool Confirmed(const ImageView<T>& image, const Candidate& c, const Candidate& o, int k) const;
   double BackgroundAt(double x, double y) const;
   int Find(int i);
