@@ -64,6 +64,21 @@ struct Scene {
         img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
       }
   }
+  // A bar of half-width hw from (x0, y0) to (x1, y1), added (a cable tie over what is there).
+  void Bar(double x0, double y0, double x1, double y1, double hw, double level) {
+    const double len = std::hypot(x1 - x0, y1 - y0), ux = (x1 - x0) / len, uy = (y1 - y0) / len;
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        double cov = 0;
+        for (int j = 0; j < 8; ++j)
+          for (int i = 0; i < 8; ++i) {
+            const double dx = x - 0.5 + (i + 0.5) / 8 - x0, dy = y - 0.5 + (j + 0.5) / 8 - y0;
+            const double along = dx * ux + dy * uy, across = -dx * uy + dy * ux;
+            cov += along >= 0 && along <= len && std::abs(across) <= hw;
+          }
+        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
+      }
+  }
   ImageView<std::uint8_t> View() const { return {img.data(), w, h, w}; }
 };
 
@@ -137,6 +152,37 @@ TEST(Detector, DotInTheRingBandIsNotReadAsASector) {
     for (const Target& t : det.Detect(s.View()).targets) EXPECT_EQ(t.id, -1) << "code " << code << ", sector " << m;
   }
   EXPECT_EQ(tested, 6);
+}
+
+TEST(Detector, CableTieAlongTheRingBandGetsNoWrongId) {
+  // An 18-sector ring whose code has 1 0 0 1 at the bottom, and a bar tangent to it there inside
+  // the band (y from 2r to 3r below the centre) and brighter than the ring: it makes the two 0
+  // sectors 1, and is bright beyond the ring (3.3r) only past the two 1 sectors it lies over.
+  // The code that word completes to must not be reported (22927 of the rendered N = 18 rows).
+  const int bits = 18;
+  const double r = 7.0, step = 2 * kPi / bits, cx = 160.2, cy = 110.4;
+  int tested = 0;
+  for (const std::uint32_t code : ValidCodes(bits)) {
+    for (int m = 0; m < bits && tested < 4; ++m) {
+      const auto bit = [&](int k) { return (code >> ((k % bits + bits) % bits)) & 1; };
+      if (!(bit(m) && !bit(m + 1) && !bit(m + 2) && bit(m + 3))) continue;
+      const std::uint32_t made = code | (1u << ((m + 1) % bits)) | (1u << ((m + 2) % bits));
+      if (!IsValidCode(CodeFromWord(made, bits), bits)) continue;
+      ++tested;
+      // Sectors m + 1 and m + 2 centred below the dot: their boundary at 270°.
+      const double rot = 1.5 * kPi - (m + 2) * step;
+      Scene s;
+      s.Target(cx, cy, r, code, bits, rot);
+      s.Bar(cx - 3.6 * r, cy + 2.5 * r, cx + 3.6 * r, cy + 2.5 * r, 0.5 * r, 240);
+      DetectionOptions o;
+      o.bits = bits;
+      Detector det(o);
+      for (const Target& t : det.Detect(s.View()).targets)
+        EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code)) << "code " << code << " read " << t.id;
+    }
+    if (tested == 4) break;
+  }
+  EXPECT_EQ(tested, 4);
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

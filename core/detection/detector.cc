@@ -760,11 +760,12 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
 
 // What crosses the ring beyond a 1 sector may also lie along it inside the band and make 0
 // sectors 1 there that are not bright beyond it (a cable tie tangent to the ring did, a wrong ID
-// in 6000 frames at 18 bits). Where it lies over the ring it adds to it: from a crossed sector
-// brighter than the ring's median 1 sector by kOverlaid of that level over the dark, the 1
-// sectors next to it that are as bright are unknown too (the tie's run: 1.16–1.32 times; a glint
-// across sample0's 2045: 1.19, its neighbours 0.99; plain dots behind a ring touching its arc:
-// 1.00). (The whole run of every crossed sector cost 3 and 6 fully visible IDs in 300 frames.)
+// in 6000 frames at 18 bits). Where it lies over the ring it adds to it, and where it lies alone
+// it need not match the ring: from a crossed sector brighter than the dot's peak (the same
+// material) by kOverlaid of the peak over the dark, the 1 sectors next to it that are as bright
+// are unknown too. (The ring's median 1 level is no reference: the tie may cover half the 1s.
+// The whole run of every crossed sector cost 3 and 6 fully visible IDs in 300 frames: plain dots
+// behind a ring touching its arc.)
 template <typename T>
 std::uint32_t Detector::OverlaidSectors(const ImageView<T>& im, const Candidate& c, std::uint32_t crossed) const {
   if (!crossed) return 0;
@@ -772,24 +773,20 @@ std::uint32_t Detector::OverlaidSectors(const ImageView<T>& im, const Candidate&
   const int N = options_.bits, NS = 8, NA = N * NS;
   const Affine aff(c.t);
   double level[32];  // mean of each 1 sector's core samples
-  double sorted[32];
-  int n1 = 0;
   for (int k = 0; k < N; ++k) {
     level[k] = 0;
     if (!((c.word >> k) & 1)) continue;
-    int n = 0;
     for (int p = 0; p < 3; ++p)
       for (int i = 2; i < NS - 2; ++i) {
         double x, y;
         const int j = Wrap(c.phase + NS * k + i, NA);
         aff.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
-        level[k] += Sample(im, x, y), ++n;  // the whole ring is in the frame (Decode)
+        level[k] += Sample(im, x, y);  // the whole ring is in the frame (Decode)
       }
-    sorted[n1++] = level[k] /= n;
+    level[k] /= 3 * (NS - 4);
   }
-  std::nth_element(sorted, sorted + n1 / 2, sorted + n1);
-  const double median = sorted[n1 / 2], dark = c.ring_mid - 0.5 * c.ring_contrast;
-  const double limit = median + kOverlaid * (median - dark);
+  const double dark = c.ring_mid - 0.5 * c.ring_contrast;
+  const double limit = c.t.peak + kOverlaid * (c.t.peak - dark);
   std::uint32_t overlaid_sectors = 0;
   for (int k = 0; k < N; ++k) {
     if (!((crossed >> k) & 1) || level[k] <= limit) continue;
