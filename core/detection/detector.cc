@@ -497,6 +497,21 @@ bool SkirtAsymmetric(const ImageView<T>& im, const Target& t, double sigma) {
   return amplitude > std::max(kMaxOdd * (t.peak - t.background), 3 * sigma);
 }
 
+// Calls f(x, y) at the core samples of sector k of a read ring (Decode's: samples 2..5 of the 8
+// per sector, at directions cos, sin, on the three ring profiles) until f returns false.
+template <class F>
+void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int N, int phase, int k, F&& f) {
+  constexpr int NS = 8;
+  for (int i = 2; i < NS - 2; ++i) {
+    const int j = Wrap(phase + NS * k + i, N * NS);
+    for (int p = 0; p < 3; ++p) {
+      double x, y;
+      aff.Map(kProfileRho[p], cos[j], sin[j], &x, &y);
+      if (!f(x, y)) return;
+    }
+  }
+}
+
 // Whether every level change of a read ring lies on a sector boundary, as in the image of a
 // ring of sectors (the blur is symmetric). A plain target raised over the ring, its dot in the
 // ring's band, reads as a 1 run while its dark ground hides the sectors beside it; at 16–20 bits
@@ -708,14 +723,9 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       for (int k = 0; k < N && reaches; ++k) {
         if ((unknown >> k) & 1) continue;
         bool core = true;
-        for (int i = 2; i < NS - 2 && core; ++i) {
-          const int j = Wrap(c.phase + NS * k + i, NA);
-          for (int p = 0; p < 3; ++p) {
-            double x, y;
-            aff.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
-            core = core && other.Rho2(x, y) < extent_rho * extent_rho;
-          }
-        }
+        ForCorePoints(aff, cos_.data(), sin_.data(), N, c.phase, k, [&](double x, double y) {
+          return core = other.Rho2(x, y) < extent_rho * extent_rho;
+        });
         if (core && !Confirmed(im, c, o, k)) covered |= 1u << k;
       }
       if (covered && !InFront(im, c, o)) unknown |= covered;
@@ -770,19 +780,16 @@ template <typename T>
 std::uint32_t Detector::OverlaidSectors(const ImageView<T>& im, const Candidate& c, std::uint32_t crossed) const {
   if (!crossed) return 0;
   constexpr double kOverlaid = 0.1;
-  const int N = options_.bits, NS = 8, NA = N * NS;
+  const int N = options_.bits, NS = 8;
   const Affine aff(c.t);
   double level[32];  // mean of each 1 sector's core samples
   for (int k = 0; k < N; ++k) {
     level[k] = 0;
     if (!((c.word >> k) & 1)) continue;
-    for (int p = 0; p < 3; ++p)
-      for (int i = 2; i < NS - 2; ++i) {
-        double x, y;
-        const int j = Wrap(c.phase + NS * k + i, NA);
-        aff.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
-        level[k] += Sample(im, x, y);  // the whole ring is in the frame (Decode)
-      }
+    ForCorePoints(aff, cos_.data(), sin_.data(), N, c.phase, k, [&](double x, double y) {
+      level[k] += Sample(im, x, y);  // the whole ring is in the frame (Decode)
+      return true;
+    });
     level[k] /= 3 * (NS - 4);
   }
   const double dark = c.ring_mid - 0.5 * c.ring_contrast;
