@@ -1,7 +1,7 @@
 // Detection speed, centre accuracy and memory, side by side in one run with OpenCV's
 // SimpleBlobDetector and with threshold + findContours + fitEllipse, on the shared samples
 // (2448x2048, 8-bit, with truth), on a 4096x3000 mosaic of them and on 16-bit versions
-// (Mono12 and Mono16 range). One thread. The methods run interleaved (one run of each in
+// (Mono12 and Mono16 range, and Mono12 with noise in the low bits). One thread. The methods run interleaved (one run of each in
 // turn), so a load change on the shared machine hits all of them alike, and speed-ups are
 // medians of per-round ratios; besides the wall time each run's thread CPU time is taken,
 // which waiting for a core does not inflate.
@@ -213,10 +213,15 @@ int main(int argc, char** argv) {
   frames[1](cv::Rect(0, 1096, 2448, 952)).copyTo(big(cv::Rect(0, 2048, 2448, 952)));
   frames[0](cv::Rect(800, 1096, 1648, 952)).copyTo(big(cv::Rect(2448, 2048, 1648, 952)));
 
-  // 16-bit frames: sample0 scaled to the Mono12 (x16) and Mono16 (x256) ranges.
-  cv::Mat mono12, mono16;
+  // 16-bit frames: sample0 scaled to the Mono12 (x16) and Mono16 (x256) ranges, whose low 4 and
+  // 8 bits are 0 as in a shifted-up sensor's, and a Mono12 one with noise in its low 4 bits, as a
+  // 12-bit sensor's own pixels would have (the background's selection costs one step per bit of the
+  // noise's range).
+  cv::Mat mono12, mono16, mono12_noisy, dither(frames[0].size(), CV_16U);
   frames[0].convertTo(mono12, CV_16U, 16);
   frames[0].convertTo(mono16, CV_16U, 256);
+  cv::RNG(7).fill(dither, cv::RNG::UNIFORM, 0, 16);
+  mono12_noisy = mono12 + dither;
 
   Detector det;
   const auto blob = MakeBlobDetector();
@@ -237,6 +242,7 @@ int main(int argc, char** argv) {
       {"mosaic 4096x3000", &big, -1, 1},
       {"sample0 x16 uint16 (Mono12)", &mono12, 0, 16},
       {"sample0 x256 uint16 (Mono16)", &mono16, 0, 256},
+      {"sample0 x16+noise (Mono12)", &mono12_noisy, 0, 16},
   };
   std::printf("\n%-29s %-10s %9s %8s %9s %8s %10s %8s %14s\n", "frame", "method", "median ms", "min ms", "cpu ms",
               "targets", "rms px", "matched", "ours faster");

@@ -299,16 +299,18 @@ class RowSpans {
 // agree. Branch-free inner loops: a quickselect on noisy samples mispredicts about every other
 // comparison, which cost most of the background's time. (Splitting the keys on each bit and
 // keeping the side holding rank k was slower on the ring profiles: 0.59 against 0.45 µs a call.)
-// Bits below `lowest` are left 0.
+// Below the lowest differing bit all agree too: 16-bit pixels of a sensor with fewer bits, shifted
+// up, cost no more than their sensor's depth. Bits below `lowest` are left 0.
 template <typename Key>
 inline Key SelectKey(const Key* key, int n, int k, int lowest = 0) {
   Key all_or = 0, all_and = static_cast<Key>(~Key{0});
   for (int i = 0; i < n; ++i) all_or |= key[i], all_and &= key[i];
   const Key differ = all_or ^ all_and;
   if (differ == 0) return all_and;
-  const int top = 31 - __builtin_clz(differ);
-  Key ans = static_cast<Key>(all_and & ~((std::uint64_t{2} << top) - 1));
-  for (int b = top; b >= lowest; --b) {
+  const int top = 31 - __builtin_clz(differ), bottom = __builtin_ctz(differ);
+  const Key common_low = static_cast<Key>((std::uint64_t{1} << bottom) - 1) & ~static_cast<Key>((std::uint64_t{1} << lowest) - 1);
+  Key ans = static_cast<Key>(all_and & (~((std::uint64_t{2} << top) - 1) | common_low));
+  for (int b = top; b >= std::max(lowest, bottom); --b) {
     const Key t = static_cast<Key>(ans | (Key{1} << b));
     Key below = 0;  // in the keys' width: 16-bit lanes vectorise 8 at a time
     for (int i = 0; i < n; ++i) below += key[i] < t;
