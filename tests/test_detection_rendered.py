@@ -46,6 +46,14 @@ def test_short_sectors_are_not_reported_as_dots():
     assert stats.false_positives == [] and stats.unread == [] and stats.wrong_ids == [], (stats.false_positives, stats.unread)
 
 
+def test_adjacent_sectors_split_from_one_blob_are_not_reported_as_dots():
+    # 20084 of the N = 20 rows: 43411's dot, half behind a raised target, fails the shape test, so
+    # its ring is never read; two adjacent 1 sectors, one component above threshold, split into
+    # two "plain dots" at half maximum.
+    stats = evaluate_rendered([20084], bits=20)
+    assert stats.false_positives == [] and stats.wrong_ids == [], (stats.false_positives, stats.wrong_ids)
+
+
 def test_a_plain_dot_in_the_ring_band_is_not_read_as_a_sector():
     # Frames of the N = 18 benchmark rows that gave wrong IDs: a raised plain target's dot in the
     # ring's band read as a 1 sector, its dark ground hiding 1 sectors beside it, and the word still

@@ -272,6 +272,23 @@ TEST(Detector, FeaturelessFramesGiveNothing) {
   EXPECT_TRUE(det.Detect(ImageView<std::uint16_t>{noise.data(), 300, 200, 300}).targets.empty());
 }
 
+TEST(Detector, DotsSplitFromOneBlobAreNotReported) {
+  // Two sector-sized blobs joined by something dimmer than half their maximum but above
+  // threshold, as adjacent sectors of a 20-bit ring whose dot is hidden are (a rendered frame,
+  // seed 20084): one component that splits into two plain dots at half maximum. Plain targets'
+  // dark grounds keep their dots apart, so these are not reported; apart, both are.
+  for (const bool joined : {false, true}) {
+    Scene s;
+    s.Target(157.3, 120.2, 2.3, 0, 20, 0);
+    s.Target(165.3, 121.4, 2.3, 0, 20, 0);
+    if (joined) s.Bar(157.3, 120.2, 165.3, 121.4, 0.7, 45);
+    Detector det;
+    const DetectionResult& r = det.Detect(s.View());
+    EXPECT_EQ(r.targets.size(), joined ? 0u : 2u) << (joined ? "joined" : "apart");
+    EXPECT_EQ(r.summary.components, joined ? 1 : 2);
+  }
+}
+
 TEST(Detector, DotNextToAnOccluderIsRejected) {
   // An opaque bar (darker than the background) 1 px from a dot's edge (within the blur's reach), then 6 px.
   for (const double gap : {1.0, 6.0}) {

@@ -1094,11 +1094,17 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
   }
   if (split_comps_.size() < 2) return;
   std::sort(split_comps_.begin(), split_comps_.end(), [](const Component& p, const Component& q) { return p.area > q.area; });
+  const std::size_t first = cands_.size();
   for (std::size_t k = 0; k < split_comps_.size(); ++k) {
     if (split_comps_[k].suppressed) continue;
     Candidate cand;
     if (Measure(image, split_comps_[k], &cand)) Accept(image, &cand, next, k + 1);
   }
+  // Two plain dots joined above threshold: the grounds of plain targets keep their dots apart,
+  // but adjacent sectors of a 16-20-bit ring whose dot is not measured split like this.
+  const auto plain = [](const Candidate& o) { return !o.t.coded; };
+  if (std::count_if(cands_.begin() + first, cands_.end(), plain) >= 2)
+    for (auto o = cands_.begin() + first; o != cands_.end(); ++o) o->segment = o->segment || plain(*o);
 }
 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
