@@ -1,10 +1,10 @@
 // Detection speed, centre accuracy and memory, side by side in one run with OpenCV's
 // SimpleBlobDetector and with threshold + findContours + fitEllipse, on the shared samples
 // (2448x2048, 8-bit, with truth), on a 4096x3000 mosaic of them and on 16-bit versions
-// (Mono12 and Mono16 range, and Mono12 with noise in the low bits). One thread. The methods run interleaved (one run of each in
-// turn), so a load change on the shared machine hits all of them alike, and speed-ups are
-// medians of per-round ratios; besides the wall time each run's thread CPU time is taken,
-// which waiting for a core does not inflate.
+// (Mono12 and Mono16 range, and Mono12 with noise in the low bits). One thread. The methods
+// run interleaved (one run of each in turn), so a load change on the shared machine hits all
+// of them alike, and speed-ups are medians of per-round ratios; besides the wall time each
+// run's thread CPU time is taken, which waiting for a core does not inflate.
 // Usage: bench_detection [SAMPLES_DIR] [runs]
 #include <malloc.h>
 #include <sys/resource.h>

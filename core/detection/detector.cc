@@ -307,9 +307,9 @@ inline Key SelectKey(const Key* key, int n, int k, int lowest = 0) {
   for (int i = 0; i < n; ++i) all_or |= key[i], all_and &= key[i];
   const Key differ = all_or ^ all_and;
   if (differ == 0) return all_and;
+  const auto bits_below = [](int b) { return static_cast<Key>((std::uint64_t{1} << b) - 1); };
   const int top = 31 - __builtin_clz(differ), bottom = __builtin_ctz(differ);
-  const Key common_low = static_cast<Key>((std::uint64_t{1} << bottom) - 1) & ~static_cast<Key>((std::uint64_t{1} << lowest) - 1);
-  Key ans = static_cast<Key>(all_and & (~((std::uint64_t{2} << top) - 1) | common_low));
+  Key ans = static_cast<Key>(all_and & (~bits_below(top + 1) | (bits_below(bottom) & ~bits_below(lowest))));
   for (int b = top; b >= std::max(lowest, bottom); --b) {
     const Key t = static_cast<Key>(ans | (Key{1} << b));
     Key below = 0;  // in the keys' width: 16-bit lanes vectorise 8 at a time
