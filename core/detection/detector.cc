@@ -300,7 +300,8 @@ class RowSpans {
 // comparison, which cost most of the background's time. (Splitting the keys on each bit and
 // keeping the side holding rank k was slower on the ring profiles: 0.59 against 0.45 µs a call.)
 // Below the lowest differing bit all agree too: 16-bit pixels of a sensor with fewer bits, shifted
-// up, cost no more than their sensor's depth. Bits below `lowest` are left 0.
+// up, cost no more than their sensor's depth. Bits below `lowest` are not decided: 0, or the
+// ones all keys share.
 template <typename Key>
 inline Key SelectKey(const Key* key, int n, int k, int lowest = 0) {
   Key all_or = 0, all_and = static_cast<Key>(~Key{0});
