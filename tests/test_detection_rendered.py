@@ -54,6 +54,15 @@ def test_adjacent_sectors_split_from_one_blob_are_not_reported_as_dots():
     assert stats.false_positives == [] and stats.wrong_ids == [], (stats.false_positives, stats.wrong_ids)
 
 
+def test_a_lone_ring_sector_is_not_reported_as_a_dot():
+    # Frames of the N = 18 and 20 benchmark rows where a ring's dot was cut by an occluder (22105,
+    # 22418, 22076) or merged with a cable tie (22943), so the ring was never read, and sectors
+    # of it passed as plain dots: five of them.
+    for bits, seeds in ((20, [22076, 22105, 22943]), (18, [22418])):
+        stats = evaluate_rendered(seeds, bits=bits, occluders=12, glints=8, cable_ties=4)
+        assert stats.false_positives == [] and stats.wrong_ids == [], (bits, stats.false_positives, stats.wrong_ids)
+
+
 def test_a_plain_dot_in_the_ring_band_is_not_read_as_a_sector():
     # Frames of the N = 18 benchmark rows that gave wrong IDs: a raised plain target's dot in the
     # ring's band read as a 1 sector, its dark ground hiding 1 sectors beside it, and the word still

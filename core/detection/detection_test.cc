@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <stdexcept>
@@ -77,6 +78,55 @@ struct Scene {
             cov += along >= 0 && along <= len && std::abs(across) <= hw;
           }
         img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
+      }
+  }
+  // Sector k of an N-sector code ring (2r..3r) alone, as when its dot is hidden.
+  void Sector(double cx, double cy, double r, int bits, int k, double level = 200) {
+    for (int y = int(cy - 3 * r) - 1; y <= int(cy + 3 * r) + 1; ++y)
+      for (int x = int(cx - 3 * r) - 1; x <= int(cx + 3 * r) + 1; ++x) {
+        double cov = 0;
+        for (int j = 0; j < 8; ++j)
+          for (int i = 0; i < 8; ++i) {
+            const double dx = x - 0.5 + (i + 0.5) / 8 - cx, dy = y - 0.5 + (j + 0.5) / 8 - cy;
+            const double rho = std::hypot(dx, dy) / r, phi = std::atan2(-dy, dx) + kPi;
+            cov += rho >= 2 && rho <= 3 && static_cast<int>(phi / (2 * kPi) * bits) == k;
+          }
+        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
+      }
+  }
+  // A disk seen obliquely: semi-axes a, b, the major one at `angle` rad from +x.
+  void Ellipse(double cx, double cy, double a, double b, double angle, double level = 200) {
+    const double c = std::cos(angle), sn = std::sin(angle);
+    for (int y = int(cy - a) - 1; y <= int(cy + a) + 1; ++y)
+      for (int x = int(cx - a) - 1; x <= int(cx + a) + 1; ++x) {
+        double cov = 0;
+        for (int j = 0; j < 8; ++j)
+          for (int i = 0; i < 8; ++i) {
+            const double dx = x - 0.5 + (i + 0.5) / 8 - cx, dy = y - 0.5 + (j + 0.5) / 8 - cy;
+            const double u = (c * dx + sn * dy) / a, v = (-sn * dx + c * dy) / b;
+            cov += u * u + v * v <= 1;
+          }
+        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
+      }
+  }
+  // A Gaussian blur of σ px (the lens), separable, over the whole frame.
+  void Blur(double sigma) {
+    const int n = static_cast<int>(std::ceil(3 * sigma));
+    std::vector<double> g(2 * n + 1), tmp(img.size());
+    double sum = 0;
+    for (int i = -n; i <= n; ++i) sum += g[i + n] = std::exp(-0.5 * i * i / (sigma * sigma));
+    for (double& v : g) v /= sum;
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        double v = 0;
+        for (int i = -n; i <= n; ++i) v += g[i + n] * img[y * w + std::clamp(x + i, 0, w - 1)];
+        tmp[y * w + x] = v;
+      }
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x) {
+        double v = 0;
+        for (int i = -n; i <= n; ++i) v += g[i + n] * tmp[std::clamp(y + i, 0, h - 1) * w + x];
+        img[y * w + x] = static_cast<std::uint8_t>(std::lround(v));
       }
   }
   ImageView<std::uint8_t> View() const { return {img.data(), w, h, w}; }
@@ -287,6 +337,31 @@ TEST(Detector, DotsSplitFromOneBlobAreNotReported) {
     EXPECT_EQ(r.targets.size(), joined ? 0u : 2u) << (joined ? "joined" : "apart");
     EXPECT_EQ(r.summary.components, joined ? 1 : 2);
   }
+}
+
+TEST(Detector, RingSectorsAreNotReportedAsDots) {
+  // A sector of a 16-20-bit ring (of a 4 px dot, blur σ 0.8 px) is about as long as wide and
+  // passes the ellipse tests: alone (its dot hidden) it was reported as a plain dot, in each of
+  // these 9 cases. It is wider at its outer end, which the image of a disk never is. Plain dots
+  // as large, round or elongated, are kept.
+  for (const int bits : {16, 18, 20})
+    for (const int k : {0, 3, 7}) {
+      Scene s;
+      s.Sector(150.3, 110.6, 4.0, bits, k);
+      s.Blur(0.8);
+      DetectionOptions o;
+      o.bits = bits;
+      Detector det(o);
+      const DetectionResult& r = det.Detect(s.View());
+      EXPECT_TRUE(r.targets.empty()) << bits << " bits, sector " << k;
+      EXPECT_EQ(r.summary.rejected_shape, 1);
+    }
+  Scene s;
+  s.Target(80.3, 90.7, 2.5, 0, 14, 0);
+  s.Ellipse(230.6, 150.2, 3.2, 1.8, 0.4);
+  s.Blur(0.7);
+  Detector det;
+  EXPECT_EQ(det.Detect(s.View()).targets.size(), 2u);
 }
 
 TEST(Detector, DotNextToAnOccluderIsRejected) {

@@ -473,6 +473,15 @@ bool NextToOccluder(const ImageView<T>& im, const Target& t, double gap, double 
   return false;
 }
 
+// Adds harmonic m of kAround samples at AroundPoints' angles to (*cm, *sm).
+inline void AddHarmonic(const float* v, int m, double* cm, double* sm) {
+  const auto& unit = AroundUnit();
+  for (int j = 0; j < kAround; ++j) {
+    const int k = (m * j) % kAround;
+    *cm += v[j] * unit[k], *sm += v[j] * unit[kAround + k];
+  }
+}
+
 // A blurred disk's image is point-symmetric about its centre (the image of a circle is an
 // ellipse, the blur is symmetric), at any view angle: its skirt, 1 px outside the half-maximum
 // ellipse, has no odd harmonics. Glints (stars, triangles, hooks, crescents) do; harmonics 3 and
@@ -486,18 +495,38 @@ bool SkirtAsymmetric(const ImageView<T>& im, const Target& t, double sigma) {
   if (!AroundPoints(t, kGapPx, im.width, im.height, x, y)) return false;
   float v[kAround];
   for (int j = 0; j < kAround; j += 4) Sample4(im, x + j, y + j, v + j);
-  const auto& unit = AroundUnit();
   double power = 0;
   for (const int m : {3, 5}) {
     double cm = 0, sm = 0;
-    for (int j = 0; j < kAround; ++j) {
-      const int k = (m * j) % kAround;
-      cm += v[j] * unit[k], sm += v[j] * unit[kAround + k];
-    }
+    AddHarmonic(v, m, &cm, &sm);
     power += cm * cm + sm * sm;
   }
   const double amplitude = 2.0 / kAround * std::sqrt(power);
   return amplitude > std::max(kMaxOdd * (t.peak - t.background), 3 * sigma);
+}
+
+// A ring sector is wider at its outer end than at its inner one (3 : 2), and at 16–20 bits it is
+// about as long as wide: one whose dot is hidden or not measured passes as a plain dot. The image
+// of a disk is point-symmetric (above); the taper is a third harmonic of the levels across the
+// blob's edge, the same at −0.5, 0 and 0.5 px from the half-maximum ellipse, so the three are
+// summed before the amplitude is taken (the noise adds up less). Rendered fully visible plain dots
+// (36000 at N 14–20) and the samples' dots: ≤ 0.009 of the contrast and ≤ 1.25σ; the seven
+// sectors reported as dots in 6000 frames at 18 and 20 bits (two of them before Split's rule):
+// ≥ 0.034 and ≥ 2.7σ. Sectors of rings with a 3.5 px dot, blurred by σ 0.8 px, have 0.013–0.023:
+// some of those still pass.
+template <typename T>
+bool Tapered(const ImageView<T>& im, const Target& t, double sigma) {
+  constexpr double kGapsPx[3] = {-0.5, 0.0, 0.5}, kMaxThird = 0.02, kMaxSigmas = 2.0;
+  double cm = 0, sm = 0;
+  for (const double gap : kGapsPx) {
+    double x[kAround], y[kAround];
+    if (!AroundPoints(t, gap, im.width, im.height, x, y)) return false;
+    float v[kAround];
+    for (int j = 0; j < kAround; j += 4) Sample4(im, x + j, y + j, v + j);
+    AddHarmonic(v, 3, &cm, &sm);
+  }
+  const double amplitude = 2.0 / kAround * std::hypot(cm, sm) / 3;
+  return amplitude > std::max(kMaxThird * (t.peak - t.background), kMaxSigmas * sigma);
 }
 
 // Calls f(x, y) at the core samples of sector k of a read ring (Decode's: samples 2..5 of the 8
@@ -1011,11 +1040,16 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
   return fits_outside;
 }
 
-// Reads the ring of a measured dot and keeps it; a dot with a ring claims the components after
-// `next` in comp_order_ (and the split parts from `split_next`) that lie in its ring zone.
+// Reads the ring of a measured dot and keeps it, unless it is a plain dot tapered like a ring
+// sector; a dot with a ring claims the components after `next` in comp_order_ (and the split
+// parts from `split_next`) that lie in its ring zone.
 template <typename T>
 void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
   Decode(image, cand);
+  if (!cand->t.coded && Tapered(image, cand->t, result_.summary.noise_sigma)) {
+    ++result_.summary.rejected_shape;
+    return;
+  }
   cands_.push_back(*cand);
   if (!cand->t.coded) return;
   const Affine aff(cand->t);
