@@ -64,7 +64,7 @@ struct DetectionSummary {
   int components = 0;        // connected components above threshold
   int rejected_size = 0;
   int rejected_edge = 0;     // touching the frame border
-  int rejected_shape = 0;    // not elliptic (glints, merged blobs, arcs, cable ties)
+  int rejected_shape = 0;    // not elliptic (glints, merged blobs, arcs, ties) or tapered (sectors)
   int rejected_context = 0;  // elliptic, but next to an occluder or with something bright in its window
   int ring_segments = 0;     // components suppressed as parts of a code ring
   int rings_unread = 0;      // rings seen but not read (cut, occluded, ambiguous, invalid, unlisted)
