@@ -73,6 +73,14 @@ def test_a_plain_dot_in_the_ring_band_is_not_read_as_a_sector():
     assert stats.wrong_ids == [], stats.wrong_ids
 
 
+def test_a_plain_dot_raised_at_the_ring_edge_is_not_taken_for_a_ring_behind():
+    # 20236 of the N = 16 rows: a raised plain target 3r from 10599's centre hid two 1 sectors
+    # with its dark ground, its own ring test saw 10599's ring, and as an unreadable ring "behind"
+    # it did not make those sectors unknown (read 2649).
+    stats = evaluate_rendered([20236], bits=16)
+    assert stats.wrong_ids == [], stats.wrong_ids
+
+
 def test_a_cable_tie_along_the_ring_band_gets_no_wrong_id():
     # 22927 of the N = 18 rows: a cable tie tangent to 29481's ring, inside the band, made two 0
     # sectors 1 (read 29487); it is bright beyond the ring only past the 1 sectors it lies over.

@@ -109,6 +109,24 @@ struct Scene {
         img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
       }
   }
+  // The background over a disk: a raised target's dark ground, hiding what lies behind it.
+  void Cover(double cx, double cy, double radius) {
+    for (int y = int(cy - radius) - 1; y <= int(cy + radius) + 1; ++y)
+      for (int x = int(cx - radius) - 1; x <= int(cx + radius) + 1; ++x) {
+        double cov = 0;
+        for (int j = 0; j < 8; ++j)
+          for (int i = 0; i < 8; ++i)
+            cov += std::hypot(x - 0.5 + (i + 0.5) / 8 - cx, y - 0.5 + (j + 0.5) / 8 - cy) <= radius;
+        std::uint8_t& v = img[y * w + x];
+        v = static_cast<std::uint8_t>(std::lround(v + cov / 64 * (12 - v)));
+      }
+  }
+  // Gaussian noise of σ DN on every pixel (shot and read noise).
+  void Noise(double sigma, unsigned seed) {
+    std::mt19937 rng(seed);
+    std::normal_distribution<double> n(0, sigma);
+    for (std::uint8_t& v : img) v = static_cast<std::uint8_t>(std::clamp(std::lround(v + n(rng)), 0l, 255l));
+  }
   // A Gaussian blur of σ px (the lens), separable, over the whole frame.
   void Blur(double sigma) {
     const int n = static_cast<int>(std::ceil(3 * sigma));
@@ -233,6 +251,51 @@ TEST(Detector, CableTieAlongTheRingBandGetsNoWrongId) {
     if (tested == 4) break;
   }
   EXPECT_EQ(tested, 4);
+}
+
+TEST(Detector, PlainDotRaisedBesideTheRingIsNotTakenForARingBehind) {
+  // A plain target raised over a ring, its dot (0.7-0.8r) centred 3.3-3.6r out on a boundary
+  // between two 1 sectors, hides them with its dark ground (to twice its radius): the ring reads
+  // as the valid code without them. The plain dot's own ring test sees the ring's sectors, so it
+  // counts as coded, and a ring that does not read as a valid code at any phase is behind: this
+  // ring was taken to be in front, and the hidden sectors were not made unknown (20236 of the
+  // rendered N = 16 rows; 15 of these 576 frames gave a wrong ID before).
+  int tested = 0, read = 0;
+  for (const int bits : {14, 16, 18, 20}) {
+    DetectionOptions o;
+    o.bits = bits;
+    Detector det(o);
+    const double r = 7.0, step = 2 * kPi / bits, rot = 0.2, cx = 160.2, cy = 120.4;
+    int codes = 0;
+    for (const std::uint32_t code : ValidCodes(bits)) {
+      int m = 0;  // two 1 sectors m, m + 1 whose loss leaves a valid code
+      const auto bit = [&](int k) { return (code >> (k % bits)) & 1; };
+      const auto without = [&](int k) { return code & ~(1u << k) & ~(1u << ((k + 1) % bits)); };
+      while (m < bits && !(bit(m) && bit(m + 1) && IsValidCode(CodeFromWord(without(m), bits), bits))) ++m;
+      if (m == bits) continue;
+      for (const double rp : {0.7, 0.8})
+        for (const double rho : {3.3, 3.4, 3.5, 3.6})
+          for (const double off : {-0.25, 0.0, 0.25}) {
+            const double phi = rot + (m + 1 + off) * step;
+            const double px = cx + rho * r * std::cos(phi), py = cy - rho * r * std::sin(phi);
+            Scene s;
+            s.Target(cx, cy, r, code, bits, rot);
+            s.Cover(px, py, 2 * rp * r);
+            s.Target(px, py, rp * r, 0, bits, 0);
+            s.Blur(0.8);
+            s.Noise(1.5, ++tested);
+            for (const Target& t : det.Detect(s.View()).targets) {
+              if (std::hypot(t.x - cx, t.y - cy) > 2) continue;
+              EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code))
+                  << bits << " bits, code " << code << " read " << t.id << ", dot " << rp << "r at " << rho << "r, " << off;
+              read += t.id >= 0;
+            }
+          }
+      if (++codes == 6) break;
+    }
+  }
+  EXPECT_EQ(tested, 4 * 6 * 24);
+  EXPECT_GT(read, 0);  // where the dot hides less than a sector's core, the ring is still read
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

@@ -739,18 +739,20 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     std::uint32_t unknown = c.unknown;  // sectors whose bit the image may not show
     for (const Candidate& o : cands_) {
       if (&o == &c) continue;
-      const double extent = StickerRho(o.t) * o.t.a;
+      const double extent = StickerRho(o.t) * o.t.a;  // the largest sticker o may have
       if (std::abs(o.t.x - c.t.x) > reach + extent || std::abs(o.t.y - c.t.y) > reach + extent) continue;
+      const bool ringed = o.t.coded && (o.read || RingSeenOutside(im, o, c));
+      const double sticker = ringed ? kRingOuter : kPlainGround;
       const Affine other(o.t);
       bool reaches = aff.Rho(o.t.x, o.t.y) < kHiddenRho;
       for (int k = 0; k < kAround && !reaches; ++k) {
         double x, y;
-        other.Map(StickerRho(o.t), unit[k], unit[kAround + k], &x, &y);
+        other.Map(sticker, unit[k], unit[kAround + k], &x, &y);
         reaches = aff.Rho(x, y) < kHiddenRho;
       }
       // Only a sector whose core samples all lie inside the sticker (1 px of blur added) can be
       // flipped: partly covered, the rest shows the true bit and the consistency test fails.
-      const double extent_rho = StickerRho(o.t) + 1.0 / o.t.b;
+      const double extent_rho = sticker + 1.0 / o.t.b;
       std::uint32_t covered = 0;  // sectors whose core o's sticker may hide (and not yet unknown)
       for (int k = 0; k < N && reaches; ++k) {
         if ((unknown >> k) & 1) continue;
@@ -760,7 +762,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
         });
         if (core && !Confirmed(im, c, o, k)) covered |= 1u << k;
       }
-      if (covered && !InFront(im, c, o)) unknown |= covered;
+      if (covered && !InFront(im, c, o, ringed)) unknown |= covered;
     }
     std::uint32_t crossed = 0;  // 1 sectors still bright beyond the ring, unexplained
     for (int k = 0; k < N; ++k) {
@@ -940,6 +942,27 @@ bool Detector::Confirmed(const ImageView<T>& im, const Candidate& c, const Candi
   return !contradicted && confirm >= kMinConfirm;
 }
 
+// Whether `o`, found to have a ring but not read, has one of its own: the ring test (Decode)
+// also passes for a plain dot next to c's ring, on c's sectors. Its ring must show bright (c's
+// mid + 20 % of c's contrast) at kMinShown samples of the three profiles outside c's ring. A
+// plain dot raised over a ring at 3.3r, taken for a ring behind it, hid two 1 sectors (a wrong
+// ID); one behind a ring, cut by its sticker, was taken to hide sectors it does not reach.
+template <typename T>
+bool Detector::RingSeenOutside(const ImageView<T>& im, const Candidate& o, const Candidate& c) const {
+  constexpr int kMinShown = 4;
+  const int NA = options_.bits * 8;
+  const Affine ao(o.t), ac(c.t);
+  const double outside_rho = kRingOuter + EdgeMargin(c.t.b), bright = c.ring_mid + 0.2 * c.ring_contrast;
+  int shown = 0;
+  for (int p = 0; p < 3; ++p)
+    for (int j = 0; j < NA; ++j) {
+      double x, y;
+      ao.Map(kProfileRho[p], cos_[j], sin_[j], &x, &y);
+      if (InFrame(im, x, y) && ac.Rho(x, y) >= outside_rho && Sample(im, x, y) > bright && ++shown == kMinShown) return true;
+    }
+  return false;
+}
+
 // Whether the image shows `front` (its ring read) in front of `back` where their stickers
 // overlap. Front's pattern is known there (its dot, dark annulus and read sectors); well inside
 // them (blur) the image must match it nowhere the other way by 20 % of the ring's contrast —
@@ -951,13 +974,14 @@ bool Detector::Confirmed(const ImageView<T>& im, const Candidate& c, const Candi
 //   dark: were back in front, each would lie in one of its sectors, all bright or all dark,
 //   whatever its code;
 // - back's ring, whole, would not read as a valid code at any phase that fits its visible part.
+// The last two only if back has a ring of its own (back_ringed: see RingSeenOutside).
 template <typename T>
-bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Candidate& back) const {
+bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Candidate& back, bool back_ringed) const {
   constexpr int kMinShown = 4, kMinSplit = 8;
   const int N = options_.bits, NS = 8, NA = N * NS;
   const Pattern pat_f = PatternOf(front, N), pat_b = PatternOf(back, N);
   const Affine &af = pat_f.aff, &ab = pat_b.aff;
-  const double back_outer = StickerRho(back.t);
+  const double back_outer = back_ringed ? kRingOuter : kPlainGround;
   const double ef = kRingOuter * front.t.a, eb = back_outer * back.t.a;
   const int x0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.x - ef, back.t.x - eb))));
   const int y0 = std::max(0, static_cast<int>(std::ceil(std::max(front.t.y - ef, back.t.y - eb))));
@@ -979,7 +1003,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
       if (pf > 0) ++(v > thr_f ? shown : hidden);
     }
   if (shown >= kMinShown && shown >= 3 * hidden) return true;
-  if (!back.t.coded) return false;
+  if (!back_ringed) return false;
   const double m = EdgeMargin(back.t.b), step = 0.5 / back.t.b;
   // Darker than this is an occluder, not front's dark.
   const double occluded = OccluderLevel(front.t.background, front.ring_contrast, result_.summary.noise_sigma);

@@ -147,7 +147,8 @@ class Detector {
   template <typename T> void ReadPastNeighbours(const ImageView<T>& image);
   template <typename T> void DropDoubtfulCodes(const ImageView<T>& image);
   bool Listed(std::uint32_t code) const;
-  template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back) const;
+  template <typename T> bool RingSeenOutside(const ImageView<T>& image, const Candidate& o, const Candidate& c) const;
+  template <typename T> bool InFront(const ImageView<T>& image, const Candidate& front, const Candidate& back, bool back_ringed) const;
   template <typename T> int ShownBit(const ImageView<T>& image, const Candidate& c, int k) const;
   template <typename T> std::uint32_t OverlaidSectors(const ImageView<T>& image, const Candidate& c, std::uint32_t crossed) const;
   template <typename T> bool Confirmed(const ImageView<T>& image, const Candidate& c, const Candidate& o, int k) const;
