@@ -39,86 +39,71 @@ TEST(Codes, RotationInvariant) {
 
 // Supersampled (8x8) target on a dark background, counter-clockwise bits as on screen.
 struct Scene {
+  static constexpr std::uint8_t kBackground = 12;
   int w = 320, h = 240;
   std::vector<std::uint8_t> img;
-  Scene() : img(w * h, 12) {}
+  Scene() : img(w * h, kBackground) {}
+  // The fraction of pixel (x, y), in 8 × 8 samples, where inside(dx, dy), taken from (ox, oy).
+  template <class F>
+  static double Coverage(int x, int y, double ox, double oy, F&& inside) {
+    int n = 0;
+    for (int j = 0; j < 8; ++j)
+      for (int i = 0; i < 8; ++i) n += inside(x - 0.5 + (i + 0.5) / 8 - ox, y - 0.5 + (j + 0.5) / 8 - oy);
+    return n / 64.0;
+  }
+  void Add(int x, int y, double cov, double level) {
+    img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov * level));
+  }
   void Target(double cx, double cy, double r, std::uint32_t word, int bits, double rot, double level = 200) {
     const int ext = static_cast<int>(3.2 * r) + 2;
     for (int y = int(cy) - ext; y <= int(cy) + ext; ++y)
       for (int x = int(cx) - ext; x <= int(cx) + ext; ++x) {
         if (x < 0 || y < 0 || x >= w || y >= h) continue;
-        double cov = 0;
-        for (int j = 0; j < 8; ++j)
-          for (int i = 0; i < 8; ++i) {
-            const double dx = x - 0.5 + (i + 0.5) / 8 - cx, dy = y - 0.5 + (j + 0.5) / 8 - cy;
-            const double rho = std::hypot(dx, dy) / r;
-            bool on = rho <= 1;
-            if (word && rho >= 2 && rho <= 3) {
-              double phi = std::atan2(-dy, dx) - rot;
-              phi = std::fmod(phi, 2 * kPi);
+        Add(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) {
+              const double rho = std::hypot(dx, dy) / r;
+              if (!word || rho < 2 || rho > 3) return rho <= 1;
+              double phi = std::fmod(std::atan2(-dy, dx) - rot, 2 * kPi);
               if (phi < 0) phi += 2 * kPi;
-              const int k = static_cast<int>(phi / (2 * kPi) * bits) % bits;
-              on = (word >> k) & 1;
-            }
-            cov += on;
-          }
-        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
+              return ((word >> (static_cast<int>(phi / (2 * kPi) * bits) % bits)) & 1) != 0;
+            }), level);
       }
   }
   // A bar of half-width hw from (x0, y0) to (x1, y1), added (a cable tie over what is there).
   void Bar(double x0, double y0, double x1, double y1, double hw, double level) {
     const double len = std::hypot(x1 - x0, y1 - y0), ux = (x1 - x0) / len, uy = (y1 - y0) / len;
     for (int y = 0; y < h; ++y)
-      for (int x = 0; x < w; ++x) {
-        double cov = 0;
-        for (int j = 0; j < 8; ++j)
-          for (int i = 0; i < 8; ++i) {
-            const double dx = x - 0.5 + (i + 0.5) / 8 - x0, dy = y - 0.5 + (j + 0.5) / 8 - y0;
-            const double along = dx * ux + dy * uy, across = -dx * uy + dy * ux;
-            cov += along >= 0 && along <= len && std::abs(across) <= hw;
-          }
-        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
-      }
+      for (int x = 0; x < w; ++x)
+        Add(x, y, Coverage(x, y, x0, y0, [&](double dx, double dy) {
+              const double along = dx * ux + dy * uy, across = -dx * uy + dy * ux;
+              return along >= 0 && along <= len && std::abs(across) <= hw;
+            }), level);
   }
   // Sector k of an N-sector code ring (2r..3r) alone, as when its dot is hidden.
   void Sector(double cx, double cy, double r, int bits, int k, double level = 200) {
     for (int y = int(cy - 3 * r) - 1; y <= int(cy + 3 * r) + 1; ++y)
-      for (int x = int(cx - 3 * r) - 1; x <= int(cx + 3 * r) + 1; ++x) {
-        double cov = 0;
-        for (int j = 0; j < 8; ++j)
-          for (int i = 0; i < 8; ++i) {
-            const double dx = x - 0.5 + (i + 0.5) / 8 - cx, dy = y - 0.5 + (j + 0.5) / 8 - cy;
-            const double rho = std::hypot(dx, dy) / r, phi = std::atan2(-dy, dx) + kPi;
-            cov += rho >= 2 && rho <= 3 && static_cast<int>(phi / (2 * kPi) * bits) == k;
-          }
-        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
-      }
+      for (int x = int(cx - 3 * r) - 1; x <= int(cx + 3 * r) + 1; ++x)
+        Add(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) {
+              const double rho = std::hypot(dx, dy) / r, phi = std::atan2(-dy, dx) + kPi;
+              return rho >= 2 && rho <= 3 && static_cast<int>(phi / (2 * kPi) * bits) == k;
+            }), level);
   }
   // A disk seen obliquely: semi-axes a, b, the major one at `angle` rad from +x.
   void Ellipse(double cx, double cy, double a, double b, double angle, double level = 200) {
     const double c = std::cos(angle), sn = std::sin(angle);
     for (int y = int(cy - a) - 1; y <= int(cy + a) + 1; ++y)
-      for (int x = int(cx - a) - 1; x <= int(cx + a) + 1; ++x) {
-        double cov = 0;
-        for (int j = 0; j < 8; ++j)
-          for (int i = 0; i < 8; ++i) {
-            const double dx = x - 0.5 + (i + 0.5) / 8 - cx, dy = y - 0.5 + (j + 0.5) / 8 - cy;
-            const double u = (c * dx + sn * dy) / a, v = (-sn * dx + c * dy) / b;
-            cov += u * u + v * v <= 1;
-          }
-        img[y * w + x] = static_cast<std::uint8_t>(std::min(255.0, img[y * w + x] + cov / 64 * level));
-      }
+      for (int x = int(cx - a) - 1; x <= int(cx + a) + 1; ++x)
+        Add(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) {
+              const double u = (c * dx + sn * dy) / a, v = (-sn * dx + c * dy) / b;
+              return u * u + v * v <= 1;
+            }), level);
   }
   // The background over a disk: a raised target's dark ground, hiding what lies behind it.
   void Cover(double cx, double cy, double radius) {
     for (int y = int(cy - radius) - 1; y <= int(cy + radius) + 1; ++y)
       for (int x = int(cx - radius) - 1; x <= int(cx + radius) + 1; ++x) {
-        double cov = 0;
-        for (int j = 0; j < 8; ++j)
-          for (int i = 0; i < 8; ++i)
-            cov += std::hypot(x - 0.5 + (i + 0.5) / 8 - cx, y - 0.5 + (j + 0.5) / 8 - cy) <= radius;
+        const double cov = Coverage(x, y, cx, cy, [&](double dx, double dy) { return std::hypot(dx, dy) <= radius; });
         std::uint8_t& v = img[y * w + x];
-        v = static_cast<std::uint8_t>(std::lround(v + cov / 64 * (12 - v)));
+        v = static_cast<std::uint8_t>(std::lround(v + cov * (kBackground - v)));
       }
   }
   // Gaussian noise of σ DN on every pixel (shot and read noise).
