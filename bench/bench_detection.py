@@ -2,14 +2,18 @@
 targets (fully visible, not found) and wrong IDs over many random poses with occluders, glints
 and cable ties; and the same on the shared samples. Prints tables.
 
-Usage: bench_detection.py [--frames N] [--first-seed S] [--field-codes]; row k renders seeds
-S + 1000 k onwards (defaults 1000 and 0). The detector's rules were made looking at seeds 0-2999;
-other seeds (e.g. --first-seed 10000) check that they hold beyond them. --field-codes gives the
-detector each frame's field codes (known_codes), as `photopose detect --field` does."""
+Usage: bench_detection.py [--frames N] [--first-seed S] [--bits N] [--field-codes]
+[--render KEY=VALUE ...]; row k renders seeds S + 1000 k onwards (defaults 1000 and 0). The
+detector's rules were made looking at seeds 0-2999; other seeds (e.g. --first-seed 10000) check
+that they hold beyond them. --field-codes gives the detector each frame's field codes
+(known_codes), as `photopose detect --field` does. --render sets a renderer option
+(RenderOptions) for every row, e.g. peak=0.15 for dim frames or clutter=12."""
 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import json
 import sys
 import time
@@ -46,8 +50,14 @@ def samples_table() -> None:
                   f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
 
 
-def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False, bits: int = 14) -> int:
-    print(f"\nrendered frames: sample-like field, codes of N = {bits} sectors, random pose, blur σ 0.6–0.9 px, 8-bit pixels ({frames} frames per row, "
+ROW_OPTIONS = ("occluders", "glints", "cable_ties")  # what the rows vary
+
+
+def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False, bits: int = 14, render: dict | None = None) -> int:
+    render = render or {}
+    extra = "".join(f", {k}={v!r}" for k, v in render.items() if k != "bit_depth")
+    print(f"\nrendered frames: sample-like field, codes of N = {bits} sectors, random pose, blur σ 0.6–0.9 px, "
+          f"{render.get('bit_depth', 8)}-bit pixels{extra} ({frames} frames per row, "
           f"seeds from {first_seed} + 1000 × row{', the field codes given' if field_codes else ''})")
     print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'lost':>5} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
     status = 0
@@ -59,7 +69,7 @@ def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False, 
     for k, (name, opts) in enumerate(rows):
         t0 = time.perf_counter()
         first = first_seed + 1000 * k
-        s = evaluate_rendered(range(first, first + frames), bits=bits, field_codes=field_codes, **opts)
+        s = evaluate_rendered(range(first, first + frames), bits=bits, field_codes=field_codes, **render, **opts)
         e = np.hypot(*np.vstack(s.errors).T)
         print(f"{name:<36} {s.rms_px:8.4f} {np.percentile(e, 99):7.4f} {s.n_decoded:>7}/{s.n_coded:<8} {len(s.unread):>6} {s.n_lost:>5} {len(s.wrong_ids):>9} "
               f"{len(s.false_positives):>9} {np.median(s.detect_ms):9.1f}   ({time.perf_counter() - t0:.0f} s)")
@@ -77,14 +87,44 @@ def main() -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--field-codes", action="store_true", help="give the detector each frame's field codes")
     ap.add_argument("--bits", type=int, default=14, help="code sectors N of the rendered fields (even, 8–20)")
+    ap.add_argument("--render", action="append", default=[], metavar="KEY=VALUE",
+                    help="a renderer option for every row (a RenderOptions field; repeatable)")
     args = ap.parse_args()
-    samples_table()
+    if args.frames < 1:
+        ap.error(f"--frames must be ≥ 1, got {args.frames}")
     try:
-        import photopose_mocks.render  # noqa: F401
+        from photopose_mocks.render import RenderOptions
     except ImportError:
+        RenderOptions = None
+    render = parse_render_options(ap, args.render, RenderOptions) if args.render else {}
+    samples_table()
+    if RenderOptions is None:
         print("renderer (photopose_mocks.render) not available: rendered-frame rows skipped")
         return 0
-    return rendered_table(args.frames, args.first_seed, args.field_codes, args.bits)
+    return rendered_table(args.frames, args.first_seed, args.field_codes, args.bits, render)
+
+
+def parse_render_options(ap: argparse.ArgumentParser, items: list[str], options_type) -> dict:
+    """KEY=VALUE strings → renderer options, checked before any frame is rendered (exit 2)."""
+    if options_type is None:
+        ap.error("--render: the renderer (photopose_mocks.render) is not available")
+    fields = {f.name for f in dataclasses.fields(options_type)}
+    render = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or key not in fields:
+            ap.error(f"--render {item!r}: expected KEY=VALUE with KEY one of {', '.join(sorted(fields - set(ROW_OPTIONS)))}")
+        if key in ROW_OPTIONS:
+            ap.error(f"--render {item!r}: {key} is what the rows vary ({', '.join(ROW_OPTIONS)})")
+        try:
+            render[key] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            ap.error(f"--render {item!r}: {text!r} is not a number, tuple or boolean")
+    try:
+        options_type(**render).check()
+    except (TypeError, ValueError) as e:
+        ap.error(f"--render: {e}")
+    return render
 
 
 if __name__ == "__main__":

@@ -95,6 +95,30 @@ def test_occluded_rings_get_no_wrong_id():
     assert stats.n_occluded_coded > 0
 
 
+@pytest.mark.parametrize("level, seeds", [(0.12, [2039, 2069, 2084]), (0.25, [2016, 2022])])
+def test_grey_occluders_get_no_wrong_id(level, seeds):
+    # Occluders lit above the background (0.047) and below the rings' mid hide 1 sectors as 0s;
+    # these frames of row 2 gave wrong IDs at that level before LitInFrontOfZeros and the
+    # per-profile edge test (docs/detection.md, "Occluders of any grey").
+    stats = evaluate_rendered(seeds, occluders=12, glints=8, cable_ties=4, occluder_level=level, background_slope=(0.0, 0.0))
+    assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
+    assert stats.n_occluded_coded > 0
+
+
+@pytest.mark.parametrize("item, says", [("nokey=1", "expected KEY=VALUE"), ("occluders=3", "what the rows vary"),
+                                        ("peak=abc", "not a number"), ("peak=-1", "peak must be")])
+def test_bench_refuses_a_bad_render_option(item, says):
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    done = subprocess.run([sys.executable, str(ROOT / "bench" / "bench_detection.py"), "--frames", "1", "--render", item],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and says in done.stderr, done.stderr
+    assert "rendered frames" not in done.stdout  # refused before anything ran
+
+
 def test_rings_hidden_by_a_raised_target_or_crossed_by_a_cable_tie_get_no_wrong_id():
     # Frames of the 1000-frame benchmark that once gave wrong IDs: 752 and 923, a raised target
     # hiding two 1 sectors of the ring behind it; 1369, a cable tie across two 0 sectors.

@@ -97,14 +97,27 @@ struct Scene {
               return u * u + v * v <= 1;
             }), level);
   }
+  // Pixel (x, y) covered by cov of something opaque at `level`, hiding what is there.
+  void Put(int x, int y, double cov, double level) {
+    std::uint8_t& v = img[y * w + x];
+    v = static_cast<std::uint8_t>(std::lround(v + cov * (level - v)));
+  }
   // The background over a disk: a raised target's dark ground, hiding what lies behind it.
   void Cover(double cx, double cy, double radius) {
     for (int y = int(cy - radius) - 1; y <= int(cy + radius) + 1; ++y)
-      for (int x = int(cx - radius) - 1; x <= int(cx + radius) + 1; ++x) {
-        const double cov = Coverage(x, y, cx, cy, [&](double dx, double dy) { return std::hypot(dx, dy) <= radius; });
-        std::uint8_t& v = img[y * w + x];
-        v = static_cast<std::uint8_t>(std::lround(v + cov * (kBackground - v)));
-      }
+      for (int x = int(cx - radius) - 1; x <= int(cx + radius) + 1; ++x)
+        Put(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) { return std::hypot(dx, dy) <= radius; }), kBackground);
+  }
+  // An occluder at `level`: a bar from distance e to e + width from (cx, cy) in the direction
+  // `angle` (rad, counter-clockwise on screen from +x), half_length to each side.
+  void Occluder(double cx, double cy, double angle, double e, double width, double half_length, double level) {
+    const double nx = std::cos(angle), ny = -std::sin(angle);
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x)
+        Put(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) {
+              const double d = dx * nx + dy * ny, along = -dx * ny + dy * nx;
+              return d >= e && d <= e + width && std::abs(along) <= half_length;
+            }), level);
   }
   // Gaussian noise of σ DN on every pixel (shot and read noise).
   void Noise(double sigma, unsigned seed) {
@@ -281,6 +294,55 @@ TEST(Detector, PlainDotRaisedBesideTheRingIsNotTakenForARingBehind) {
   }
   EXPECT_EQ(tested, 4 * 6 * 24);
   EXPECT_GT(read, 0);  // where the dot hides less than a sector's core, the ring is still read
+}
+
+TEST(Detector, GreyOccluderHidingOneSectorsGetsNoWrongId) {
+  // An occluder lit by the flash (above the background, below the ring's mid) over a chord of the
+  // ring: the 1 sectors wholly under it read as 0s and, where its edge crosses the band in 0
+  // sectors, nothing on the ring shows it. Only configurations where the word left is another
+  // valid code are kept (200 rendered frames with 12 such occluders at 0.12 of full scale gave
+  // 19 wrong IDs); before LitInFrontOfZeros and the per-profile edge test all 24 were misread.
+  const int bits = 14;
+  const double r = 7.0, step = 2 * kPi / bits, cx = 160.2, cy = 120.4;
+  const std::uint32_t all = (1u << bits) - 1;
+  Detector det;
+  int tested = 0, unoccluded_read = 0;
+  for (const std::uint32_t code : ValidCodes(bits)) {
+    if (tested == 24) break;
+    for (int a = 0; a < 16 && tested < 24; ++a) {
+      const double angle = 0.1 + a * 2 * kPi / 16, rot = 0.3;
+      for (const double e : {1.6 * r, 1.8 * r}) {
+        // Sector k's band is wholly beyond the line if its nearest corner (2r, the end of its
+        // arc furthest from `angle`) is; touched if its furthest point (3r, nearest) is.
+        std::uint32_t hidden = 0, touched = 0;
+        for (int k = 0; k < bits; ++k) {
+          double lo = std::remainder(rot + k * step - angle, 2 * kPi), hi = lo + step;
+          const double far = std::max(std::abs(lo), std::abs(hi));
+          const double near = (lo <= 0 && hi >= 0) ? 0.0 : std::min(std::abs(lo), std::abs(hi));
+          if (far < kPi / 2 && 2 * r * std::cos(far) >= e) hidden |= 1u << k;
+          if (3 * r * std::cos(near) > e) touched |= 1u << k;
+        }
+        const std::uint32_t left = code & ~hidden & all;
+        if ((code & touched & ~hidden) || left == code || !IsValidCode(CodeFromWord(left, bits), bits)) continue;
+        ++tested;
+        Scene whole;
+        whole.Target(cx, cy, r, code, bits, rot);
+        whole.Blur(0.8);
+        whole.Noise(1.5, tested);
+        for (const Target& t : det.Detect(whole.View()).targets) unoccluded_read += t.id == static_cast<std::int64_t>(code);
+        Scene s;
+        s.Target(cx, cy, r, code, bits, rot);
+        s.Occluder(cx, cy, angle, e, 3 * r, 6 * r, Scene::kBackground + 20);
+        s.Blur(0.8);
+        s.Noise(1.5, tested);
+        for (const Target& t : det.Detect(s.View()).targets)
+          EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code))
+              << "code " << code << " read " << t.id << ", chord at " << angle << " rad, " << e / r << "r";
+      }
+    }
+  }
+  EXPECT_EQ(tested, 24);
+  EXPECT_EQ(unoccluded_read, tested);
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

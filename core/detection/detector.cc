@@ -544,28 +544,63 @@ void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int 
   }
 }
 
+// Whether something lit lies over the annulus in front of a read 0 sector. An occluder that is
+// not retro-reflective but lit by the flash (a grey one: brighter than the background, darker
+// than the ring's mid) hides the 1 sectors under it as 0s, and is not darker than the background,
+// as OccluderLevel needs. Where its chord crosses the annulus in front of the sectors it hides,
+// it lifts what should be the target's dark; there no part of the pattern is bright, so little
+// blur reaches it. In 200 rendered frames with 12 occluders at 0.12 of full scale (background
+// 0.047) this took 17 of 19 wrong IDs, with the per-profile edge test below, and all 10 at 0.25.
+// The mean of the annulus (1.5r) and the inner profile (1.5 px inside the ring) over each read 0
+// sector's core is tested against the dark: fully visible rings lie under 0.032 of the contrast
+// (b 4–6 px), 0.013 (b ≥ 6), 0.047 (b 3–4); the wrong reads at 0.026–0.13 (b ≥ 5.2). The limit
+// is the mirror of OccluderLevel's, with 0.04 of the contrast scaled by (5 px / b)² for small
+// dots, where the blur of the dot and of the sectors beside reaches closer ((4 px / b)² refused a
+// fully visible ring of b = 3.3 px in 1000 frames of row 2). An occluder as bright as the
+// background shows nothing here.
+bool LitInFrontOfZeros(const float* annulus, const float* inner, const std::uint8_t* mask, int N, int phase,
+                       std::uint32_t ones, double dark, double contrast, double noise_sigma, double b) {
+  constexpr int NS = 8, kMinSamples = 4;
+  const int NA = N * NS;
+  const double small = std::max(1.0, 5.0 / b);
+  const double limit = dark + std::max(4.0 * noise_sigma, 0.04 * small * small * contrast);
+  for (int k = 0; k < N; ++k) {
+    if ((ones >> k) & 1) continue;
+    double sum = 0;
+    int n = 0;
+    for (int i = 2; i < NS - 2; ++i) {
+      const int j = Wrap(phase + NS * k + i, NA);
+      if (!mask || !mask[3 * NA + j]) sum += annulus[j], ++n;
+      if (!mask || !mask[kProfiles * NA + j]) sum += inner[j], ++n;
+    }
+    if (n >= kMinSamples && sum > limit * n) return true;
+  }
+  return false;
+}
+
 // Whether every level change of a read ring lies on a sector boundary, as in the image of a
 // ring of sectors (the blur is symmetric). A plain target raised over the ring, its dot in the
 // ring's band, reads as a 1 run while its dark ground hides the sectors beside it; at 16–20 bits
 // the dot (1.25r across) spans 1.3–1.6 sectors, so its run's edges lie off the boundaries: by
 // 0.24 and 0.26 of a sector in the two wrong IDs of 2400 rendered frames at 18 bits, against at
-// most 0.07 in 24000 fully visible rings read right (N 14–20) and 0.025 on the samples. At each
-// boundary between a known 1 and a known 0 sector, the crossing of mid nearest the boundary
-// (between the last core sample before it and the first after it: one exists) is interpolated on
-// the three profiles and averaged; the mean over the boundaries is the sub-sample phase.
-// Boundaries with a sample left out (a neighbour's sticker) are not tested.
+// most 0.07 in 24000 fully visible rings read right (N 14–20) and 0.025 on the samples. The edge
+// of an occluder as bright as the ring's dark cuts a 1 sector along a chord, at another angle on
+// each profile: so each profile is tested, not only their mean (session 12). At each boundary
+// between a known 1 and a known 0 sector, the crossing of mid nearest the boundary (between the
+// last core sample before it and the first after it: one exists) is interpolated on each of the
+// three profiles; a profile's mean over the boundaries is its sub-sample phase. Boundaries with
+// a sample left out (a neighbour's sticker) are not tested.
 bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int phase, std::uint32_t word,
                        std::uint32_t unknown, double mid) {
   constexpr int NS = 8;
   constexpr double kMaxOffset = 0.15;  // sectors
   const int NA = N * NS;
-  double offset[32];  // N <= 20 (Check)
+  double offset[32][3];  // N <= 20 (Check)
   int n = 0;
   for (int k = 0; k < N; ++k) {
     const int k2 = k + 1 < N ? k + 1 : 0;
     if (((unknown >> k) & 1) || ((unknown >> k2) & 1) || ((word >> k) & 1) == ((word >> k2) & 1)) continue;
     const int first = phase + NS * (k + 1);  // sector k2's first sample; the boundary is 0.5 before
-    double sum = 0;
     bool shown = true;
     for (int p = 0; p < 3 && shown; ++p) {
       const float* v = ring + p * NA;
@@ -580,14 +615,16 @@ bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int p
         const double x = d + 0.5 + (v[j0] - mid) / (v[j0] - v[j1]);
         if (std::abs(x) < std::abs(nearest)) nearest = x;
       }
-      sum += nearest;
+      offset[n][p] = nearest;
     }
-    if (shown) offset[n++] = sum / 3;
+    n += shown;
   }
-  double phase_residual = 0;
-  for (int i = 0; i < n; ++i) phase_residual += offset[i] / n;
-  for (int i = 0; i < n; ++i)
-    if (std::abs(offset[i] - phase_residual) > kMaxOffset * NS) return false;
+  for (int p = 0; p < 3; ++p) {
+    double phase_residual = 0;
+    for (int i = 0; i < n; ++i) phase_residual += offset[i][p] / n;
+    for (int i = 0; i < n; ++i)
+      if (std::abs(offset[i][p] - phase_residual) > kMaxOffset * NS) return false;
+  }
   return true;
 }
 
@@ -1535,7 +1572,8 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
 // 2.75r) of 8 samples per sector; the sector phase is the one whose sector cores are furthest
 // from the mid level. A bit is accepted only if the 4 core samples of all three profiles are
 // on its side of mid (the middle two by a margin), no sample of the annulus (1.5r) or of the
-// ring is darker than the background (an occluder), and the annulus is dark all round. The
+// ring is darker than the background (an occluder), the annulus is dark all round and, in front
+// of the 0 sectors, as dark as the background (LitInFrontOfZeros: a grey occluder). The
 // dark level is the median of the annulus and the outside (3.45r); the outside itself may hold
 // parts of a neighbour's ring (targets on the samples are that close) or an occluder next to
 // the target, so it is not tested.
@@ -1702,6 +1740,9 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
+  if (LitInFrontOfZeros(annulus, inner, mask, N, best_o, word | unknown, std::min(dark, t.background), contrast,
+                        s.noise_sigma, t.b))
+    return;
   if (!EdgesOnBoundaries(ring_.data(), mask, N, best_o, word, unknown, mid)) return;
   const std::uint32_t code = CodeFromWord(word, N);
   if (!unknown && !IsValidCode(code, N)) return;
