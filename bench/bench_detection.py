@@ -50,7 +50,12 @@ def samples_table() -> None:
                   f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
 
 
-ROW_OPTIONS = ("occluders", "glints", "cable_ties")  # what the rows vary
+ROWS = [
+    ("none", {}),
+    ("3 occluders, 4 glints, 2 cable ties", dict(occluders=3, glints=4, cable_ties=2)),
+    ("12 occluders, 8 glints, 4 cable ties", dict(occluders=12, glints=8, cable_ties=4)),
+]
+ROW_OPTIONS = sorted({key for _, opts in ROWS for key in opts})  # what the rows vary
 
 
 def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False, bits: int = 14, render: dict | None = None) -> int:
@@ -61,12 +66,7 @@ def rendered_table(frames: int, first_seed: int = 0, field_codes: bool = False, 
           f"seeds from {first_seed} + 1000 × row{', the field codes given' if field_codes else ''})")
     print(f"{'overlays':<36} {'rms px':>8} {'p99 px':>7} {'decoded (r≥4px)':>16} {'unread':>6} {'lost':>5} {'wrong IDs':>9} {'false pos':>9} {'detect ms':>9}")
     status = 0
-    rows = [
-        ("none", {}),
-        ("3 occluders, 4 glints, 2 cable ties", dict(occluders=3, glints=4, cable_ties=2)),
-        ("12 occluders, 8 glints, 4 cable ties", dict(occluders=12, glints=8, cable_ties=4)),
-    ]
-    for k, (name, opts) in enumerate(rows):
+    for k, (name, opts) in enumerate(ROWS):
         t0 = time.perf_counter()
         first = first_seed + 1000 * k
         s = evaluate_rendered(range(first, first + frames), bits=bits, field_codes=field_codes, **render, **opts)

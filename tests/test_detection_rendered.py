@@ -4,9 +4,13 @@ frames) is bench/bench_detection.py; CI runs a few."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
+from conftest import ROOT
 from detection_truth import evaluate_rendered
 
 render = pytest.importorskip("photopose_mocks.render", reason="renderer not available")
@@ -108,11 +112,6 @@ def test_grey_occluders_get_no_wrong_id(level, seeds):
 @pytest.mark.parametrize("item, says", [("nokey=1", "expected KEY=VALUE"), ("occluders=3", "what the rows vary"),
                                         ("peak=abc", "not a number"), ("peak=-1", "peak must be")])
 def test_bench_refuses_a_bad_render_option(item, says):
-    import subprocess
-    import sys
-
-    from conftest import ROOT
-
     done = subprocess.run([sys.executable, str(ROOT / "bench" / "bench_detection.py"), "--frames", "1", "--render", item],
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2 and says in done.stderr, done.stderr
