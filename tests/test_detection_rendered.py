@@ -99,11 +99,12 @@ def test_occluded_rings_get_no_wrong_id():
     assert stats.n_occluded_coded > 0
 
 
-@pytest.mark.parametrize("level, seeds", [(0.12, [2039, 2069, 2084]), (0.25, [2016, 2022])])
+@pytest.mark.parametrize("level, seeds", [(0.12, [2039, 2069, 2084]), (0.25, [2016, 2022]), (0.12, [2001, 2074])])
 def test_grey_occluders_get_no_wrong_id(level, seeds):
     # Occluders lit above the background (0.047) and below the rings' mid hide 1 sectors as 0s;
-    # these frames of row 2 gave wrong IDs at that level before LitInFrontOfZeros and the
-    # per-profile edge test (docs/detection.md, "Occluders of any grey").
+    # these frames of row 2 gave wrong IDs at that level before session 12's tests in front of the
+    # 0 sectors and on each profile's edges, and 2001 and 2074 (chords across the band only)
+    # before session 13's on the 0 sectors' cores (docs/detection.md, "Occluders of any grey").
     stats = evaluate_rendered(seeds, occluders=12, glints=8, cable_ties=4, occluder_level=level, background_slope=(0.0, 0.0))
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     assert stats.n_occluded_coded > 0

@@ -296,30 +296,32 @@ TEST(Detector, PlainDotRaisedBesideTheRingIsNotTakenForARingBehind) {
   EXPECT_GT(read, 0);  // where the dot hides less than a sector's core, the ring is still read
 }
 
-TEST(Detector, GreyOccluderHidingOneSectorsGetsNoWrongId) {
-  // An occluder lit by the flash (above the background, below the ring's mid) over a chord of the
-  // ring: the 1 sectors wholly under it read as 0s and, where its edge crosses the band in 0
-  // sectors, nothing on the ring shows it. Only configurations where the word left is another
-  // valid code are kept (200 rendered frames with 12 such occluders at 0.12 of full scale gave
-  // 19 wrong IDs); before LitInFrontOfZeros and the per-profile edge test all 24 were misread.
+// An occluder lit by the flash (above the background, below the ring's mid) over a chord of the
+// ring, at e from its centre: the 1 sectors under it read as 0s and, where its edge crosses the
+// band in 0 sectors, no edge on the ring shows it. A sector counts as hidden where its arc from
+// `skip` to 1 − `skip` of the sector, at `rho` (in r), lies `margin_px` beyond the chord. Only
+// configurations where the word left is another valid code are kept, the first `want` of them;
+// each is also drawn without the occluder, and must then be read.
+void ExpectNoWrongIdUnderGreyChords(std::initializer_list<double> e_over_r, double rho, double skip, double margin_px,
+                                    int want) {
   const int bits = 14;
   const double r = 7.0, step = 2 * kPi / bits, cx = 160.2, cy = 120.4;
   const std::uint32_t all = (1u << bits) - 1;
   Detector det;
   int tested = 0, unoccluded_read = 0;
   for (const std::uint32_t code : ValidCodes(bits)) {
-    if (tested == 24) break;
-    for (int a = 0; a < 16 && tested < 24; ++a) {
+    if (tested == want) break;
+    for (int a = 0; a < 16 && tested < want; ++a) {
       const double angle = 0.1 + a * 2 * kPi / 16, rot = 0.3;
-      for (const double e : {1.6 * r, 1.8 * r}) {
-        // Sector k's band is wholly beyond the line if its nearest corner (2r, the end of its
-        // arc furthest from `angle`) is; touched if its furthest point (3r, nearest) is.
+      for (const double e_r : e_over_r) {
+        const double e = e_r * r;
+        // Touched: the band's furthest point (3r, the arc's nearest to `angle`) is beyond the line.
         std::uint32_t hidden = 0, touched = 0;
         for (int k = 0; k < bits; ++k) {
-          double lo = std::remainder(rot + k * step - angle, 2 * kPi), hi = lo + step;
-          const double far = std::max(std::abs(lo), std::abs(hi));
+          const double lo = std::remainder(rot + k * step - angle, 2 * kPi), hi = lo + step;
+          const double far = std::max(std::abs(lo + skip * step), std::abs(hi - skip * step));
           const double near = (lo <= 0 && hi >= 0) ? 0.0 : std::min(std::abs(lo), std::abs(hi));
-          if (far < kPi / 2 && 2 * r * std::cos(far) >= e) hidden |= 1u << k;
+          if (far < kPi / 2 && rho * r * std::cos(far) >= e + margin_px) hidden |= 1u << k;
           if (3 * r * std::cos(near) > e) touched |= 1u << k;
         }
         const std::uint32_t left = code & ~hidden & all;
@@ -337,12 +339,27 @@ TEST(Detector, GreyOccluderHidingOneSectorsGetsNoWrongId) {
         s.Noise(1.5, tested);
         for (const Target& t : det.Detect(s.View()).targets)
           EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code))
-              << "code " << code << " read " << t.id << ", chord at " << angle << " rad, " << e / r << "r";
+              << "code " << code << " read " << t.id << ", chord at " << angle << " rad, " << e_r << "r";
       }
     }
   }
-  EXPECT_EQ(tested, 24);
+  EXPECT_EQ(tested, want);
   EXPECT_EQ(unoccluded_read, tested);
+}
+
+TEST(Detector, GreyOccluderHidingOneSectorsGetsNoWrongId) {
+  // Chords inside the ring (1.6r, 1.8r), each hidden sector wholly beyond (at 2r): 200 rendered
+  // frames with 12 such occluders at 0.12 of full scale gave 19 wrong IDs; before session 12's
+  // tests in front of the 0 sectors and on each profile's edges all 24 were misread.
+  ExpectNoWrongIdUnderGreyChords({1.6, 1.8}, 2.0, 0.0, 0.0, 24);
+}
+
+TEST(Detector, GreyOccluderOverTheBandOnlyGetsNoWrongId) {
+  // A chord across the band (1.9r), missing the annulus and the inner profile: the hidden sectors
+  // keep a bright sliver by the ring's inner edge, but their cores (on 2.25r, 1 px of blur added)
+  // are covered, as in the rendered frames' last wrong IDs at 0.12 (session 13). All 12 were
+  // misread before the test on the 0 sectors' own cores.
+  ExpectNoWrongIdUnderGreyChords({1.9}, 2.25, 0.25, 1.0, 12);
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

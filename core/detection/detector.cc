@@ -529,51 +529,75 @@ bool Tapered(const ImageView<T>& im, const Target& t, double sigma) {
   return amplitude > std::max(kMaxThird * (t.peak - t.background), kMaxSigmas * sigma);
 }
 
-// Calls f(x, y) at the core samples of sector k of a read ring (Decode's: samples 2..5 of the 8
-// per sector, at directions cos, sin, on the three ring profiles) until f returns false.
+// Calls f(i, j) at the core of sector k of a ring read at `phase`: its samples i = 2..5 of the 8
+// per sector (the two at each end take the blur of the sectors beside), j indexing a profile of
+// 8N samples.
 template <class F>
-void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int N, int phase, int k, F&& f) {
+void ForCoreSamples(int N, int phase, int k, F&& f) {
   constexpr int NS = 8;
-  for (int i = 2; i < NS - 2; ++i) {
-    const int j = Wrap(phase + NS * k + i, N * NS);
-    for (int p = 0; p < 3; ++p) {
-      double x, y;
-      aff.Map(kProfileRho[p], cos[j], sin[j], &x, &y);
-      if (!f(x, y)) return;
-    }
-  }
+  for (int i = 2; i < NS - 2; ++i) f(i, Wrap(phase + NS * k + i, N * NS));
 }
 
-// Whether something lit lies over the annulus in front of a read 0 sector. An occluder that is
+// Calls f(x, y) at the core samples of sector k of a read ring, at directions cos, sin, on the
+// three ring profiles, until f returns false.
+template <class F>
+void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int N, int phase, int k, F&& f) {
+  bool more = true;
+  ForCoreSamples(N, phase, k, [&](int, int j) {
+    for (int p = 0; p < 3 && more; ++p) {
+      double x, y;
+      aff.Map(kProfileRho[p], cos[j], sin[j], &x, &y);
+      more = f(x, y);
+    }
+  });
+}
+
+// Whether something lit lies over a read 0 sector, in front of it or on it. An occluder that is
 // not retro-reflective but lit by the flash (a grey one: brighter than the background, darker
 // than the ring's mid) hides the 1 sectors under it as 0s, and is not darker than the background,
-// as OccluderLevel needs. Where its chord crosses the annulus in front of the sectors it hides,
-// it lifts what should be the target's dark; there no part of the pattern is bright, so little
-// blur reaches it. In 200 rendered frames with 12 occluders at 0.12 of full scale (background
-// 0.047) this took 17 of 19 wrong IDs, with the per-profile edge test below, and all 10 at 0.25.
-// The mean of the annulus (1.5r) and the inner profile (1.5 px inside the ring) over each read 0
-// sector's core is tested against the dark: fully visible rings lie under 0.032 of the contrast
-// (b 4–6 px), 0.013 (b ≥ 6), 0.047 (b 3–4); the wrong reads at 0.026–0.13 (b ≥ 5.2). The limit
-// is the mirror of OccluderLevel's, with 0.04 of the contrast scaled by (5 px / b)² for small
-// dots, where the blur of the dot and of the sectors beside reaches closer ((4 px / b)² refused a
-// fully visible ring of b = 3.3 px in 1000 frames of row 2). An occluder as bright as the
-// background shows nothing here.
-bool LitInFrontOfZeros(const float* annulus, const float* inner, const std::uint8_t* mask, int N, int phase,
-                       std::uint32_t ones, double dark, double contrast, double noise_sigma, double b) {
-  constexpr int NS = 8, kMinSamples = 4;
-  const int NA = N * NS;
+// as OccluderLevel needs. It lifts what should be the target's dark:
+// - where its chord crosses the annulus in front of the sectors it hides, where no part of the
+//   pattern is bright, so little blur reaches. The mean of the annulus (1.5r) and the inner
+//   profile (1.5 px inside the ring) over each read 0 sector's core is tested: fully visible
+//   rings lie under 0.032 of the contrast (b 4–6 px), 0.013 (b ≥ 6), 0.047 (b 3–4); the wrong
+//   reads at 0.026–0.13 (b ≥ 5.2). 0.04 of the contrast is scaled by (5 px / b)² for small
+//   dots, where the blur of the dot and of the sectors beside reaches closer ((4 px / b)² refused
+//   a fully visible ring of b = 3.3 px in 1000 frames of row 2).
+// - on the hidden sectors themselves, seen where a read 0 sector has 0 sectors on both sides, so
+//   that no blur of the pattern reaches its core: the mean of its core on the three ring
+//   profiles is tested. Fully visible rings lie under 0.011 of the contrast (200 frames each at
+//   14 and 20 bits, b 3–15 px); the five wrong reads left by the first test (at 0.12 of full
+//   scale, 400 frames) at 0.068–0.15 (session 13). Beside a 1 sector the blur reaches up to 0.13
+//   (20 bits, b 3–5 px): there only a model of the blur would tell.
+// The limit is the mirror of OccluderLevel's. In 200 rendered frames with 12 occluders at 0.12 of
+// full scale (background 0.047) the two tests, with the per-profile edge test below, took all 19
+// wrong IDs, and all 10 at 0.25. An occluder as bright as the background shows nothing here.
+bool LitOverZeros(const float* ring, const std::uint8_t* mask, int N, int phase, std::uint32_t ones, double dark,
+                  double background, double contrast, double noise_sigma, double b) {
+  constexpr int kMinSamples = 4;
+  const int NA = N * 8;
   const double small = std::max(1.0, 5.0 / b);
-  const double limit = dark + std::max(4.0 * noise_sigma, 0.04 * small * small * contrast);
-  for (int k = 0; k < N; ++k) {
-    if ((ones >> k) & 1) continue;
+  const double least = std::max(4.0 * noise_sigma, 0.04 * contrast);
+  // In front: the darker of the target's dark and the background around it. On the sectors: the
+  // target's dark, which is the sticker's ground; it can be lighter than the background around
+  // (by about 5 DN, for a contrast of 149, under a fully visible ring at 20 bits that the darker
+  // one refused).
+  const double in_front = std::min(dark, background) + std::max(least, 0.04 * small * small * contrast);
+  const double on = dark + least;
+  const auto mean_above = [&](int k, std::initializer_list<int> profiles, double limit) {
     double sum = 0;
     int n = 0;
-    for (int i = 2; i < NS - 2; ++i) {
-      const int j = Wrap(phase + NS * k + i, NA);
-      if (!mask || !mask[3 * NA + j]) sum += annulus[j], ++n;
-      if (!mask || !mask[kProfiles * NA + j]) sum += inner[j], ++n;
-    }
-    if (n >= kMinSamples && sum > limit * n) return true;
+    ForCoreSamples(N, phase, k, [&](int, int j) {
+      for (const int p : profiles)
+        if (!mask || !mask[p * NA + j]) sum += ring[p * NA + j], ++n;  // left out: not counted
+    });
+    return n >= kMinSamples && sum > limit * n;
+  };
+  for (int k = 0; k < N; ++k) {
+    if ((ones >> k) & 1) continue;
+    if (mean_above(k, {3, kProfiles}, in_front)) return true;  // the annulus, the inner profile
+    const int before = k ? k - 1 : N - 1, after = k + 1 < N ? k + 1 : 0;
+    if (!((ones >> before) & 1) && !((ones >> after) & 1) && mean_above(k, {0, 1, 2}, on)) return true;
   }
   return false;
 }
@@ -586,12 +610,15 @@ bool LitInFrontOfZeros(const float* annulus, const float* inner, const std::uint
 // most 0.07 in 24000 fully visible rings read right (N 14–20) and 0.025 on the samples. The edge
 // of an occluder as bright as the ring's dark cuts a 1 sector along a chord, at another angle on
 // each profile: so each profile is tested, not only their mean (session 12). At each boundary
-// between a known 1 and a known 0 sector, the crossing of mid nearest the boundary (between the
-// last core sample before it and the first after it: one exists) is interpolated on each of the
-// three profiles; a profile's mean over the boundaries is its sub-sample phase. Boundaries with
+// between a known 1 and a known 0 sector, the crossing nearest the boundary (between the last
+// core sample before it and the first after it: one exists) of the level halfway between the two
+// sectors' cores is interpolated on each of the three profiles; a profile's mean over the
+// boundaries is its sub-sample phase. Halfway between the cores, not the ring's mid: that is
+// taken from the brightest tenth of the ring, which at 20 bits is the edges of 1025's only two 1
+// sectors, so every edge of that code lay up to 0.15 of a sector outwards (session 13). Boundaries with
 // a sample left out (a neighbour's sticker) are not tested.
 bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int phase, std::uint32_t word,
-                       std::uint32_t unknown, double mid) {
+                       std::uint32_t unknown) {
   constexpr int NS = 8;
   constexpr double kMaxOffset = 0.15;  // sectors
   const int NA = N * NS;
@@ -604,6 +631,17 @@ bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int p
     bool shown = true;
     for (int p = 0; p < 3 && shown; ++p) {
       const float* v = ring + p * NA;
+      double sum[2] = {0, 0};
+      int count[2] = {0, 0};
+      for (const int s : {k, k2})
+        ForCoreSamples(N, phase, s, [&](int, int j) {
+          if (!mask || !mask[p * NA + j]) sum[s == k2] += v[j], ++count[s == k2];
+        });
+      if (!count[0] || !count[1]) {
+        shown = false;
+        break;
+      }
+      const double mid = 0.5 * (sum[0] / count[0] + sum[1] / count[1]);
       double nearest = NS;
       for (int d = -3; d <= 2; ++d) {
         const int j0 = Wrap(first + d, NA), j1 = Wrap(first + d + 1, NA);
@@ -768,7 +806,7 @@ template <typename T>
 void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
   const auto& unit = AroundUnit();  // kAround directions around the other target's sticker
   constexpr double kHiddenRho = 2.4, kBeyondRho = 3.3;
-  const int N = options_.bits, NS = 8, NA = N * NS;
+  const int N = options_.bits;
   for (Candidate& c : cands_) {
     if (!c.read) continue;
     const Affine aff(c.t);
@@ -804,11 +842,11 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
     std::uint32_t crossed = 0;  // 1 sectors still bright beyond the ring, unexplained
     for (int k = 0; k < N; ++k) {
       if (!((c.word >> k) & 1) || ((unknown >> k) & 1)) continue;
-      for (int i = 2; i < NS - 2 && !((crossed >> k) & 1); ++i) {
-        const int j = Wrap(c.phase + NS * k + i, NA);
+      ForCoreSamples(N, c.phase, k, [&](int, int j) {
+        if ((crossed >> k) & 1) return;
         double x, y;
         aff.Map(kBeyondRho, cos_[j], sin_[j], &x, &y);
-        if (!InFrame(im, x, y) || Sample(im, x, y) <= c.ring_mid) continue;
+        if (!InFrame(im, x, y) || Sample(im, x, y) <= c.ring_mid) return;
         bool explained = false;
         for (const Candidate& o : cands_) {
           if (&o == &c || std::abs(o.t.x - x) > kRingOuter * o.t.a || std::abs(o.t.y - y) > kRingOuter * o.t.a) continue;
@@ -816,7 +854,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
           explained = explained || rho < (o.t.coded ? kRingOuter + 0.1 : 1.5);  // its ring or its dot
         }
         if (!explained) crossed |= 1u << k;
-      }
+      });
     }
     unknown |= crossed | OverlaidSectors(im, c, crossed);
     // Valid codes have an even number of bits, so one unknown sector (a glint across the ring,
@@ -1573,7 +1611,7 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
 // from the mid level. A bit is accepted only if the 4 core samples of all three profiles are
 // on its side of mid (the middle two by a margin), no sample of the annulus (1.5r) or of the
 // ring is darker than the background (an occluder), the annulus is dark all round and, in front
-// of the 0 sectors, as dark as the background (LitInFrontOfZeros: a grey occluder). The
+// of the 0 sectors and on them, as dark as the background (LitOverZeros: a grey occluder). The
 // dark level is the median of the annulus and the outside (3.45r); the outside itself may hold
 // parts of a neighbour's ring (targets on the samples are that close) or an occluder next to
 // the target, so it is not tested.
@@ -1703,10 +1741,9 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     for (int k = 0; k < N; ++k) {
       double sum = 0;
       int n = 0;
-      for (int i = 2; i < NS - 2; ++i) {
-        const int j = Wrap(o + NS * k + i, NA);
+      ForCoreSamples(N, o, k, [&](int, int j) {
         if (shown(1, j)) sum += prof[j], ++n;
-      }
+      });
       if (n) score += std::abs(sum / n - mid);
     }
     if (score > best_score) best_score = score, best_o = o;
@@ -1716,34 +1753,33 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
   for (int k = 0; k < N; ++k) {
     double sum = 0;
     int n = 0;
-    for (int i = 2; i < NS - 2; ++i) {
-      const int j = Wrap(best_o + NS * k + i, NA);
+    ForCoreSamples(N, best_o, k, [&](int, int j) {
       if (shown(1, j)) sum += prof[j], ++n;
-    }
+    });
     if (!n) {
       unknown |= 1u << k;
       continue;
     }
     const bool bit = sum / n > mid;
     int below = 0, core = 0;
+    bool against = false;
     for (int p = 0; p < 3; ++p)
-      for (int i = 2; i < NS - 2; ++i) {
-        const int j = Wrap(best_o + NS * k + i, NA);
-        if (!shown(p, j)) continue;
+      ForCoreSamples(N, best_o, k, [&](int i, int j) {
+        if (!shown(p, j)) return;
         const double v = ring_[p * NA + j];
         const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
-        if (bit ? v < mid + m : v > mid - m) return;
+        against = against || (bit ? v < mid + m : v > mid - m);
         below += v < hidden;
         ++core;
-      }
+      });
+    if (against) return;
     if (below && 4 * below >= core) return;
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
-  if (LitInFrontOfZeros(annulus, inner, mask, N, best_o, word | unknown, std::min(dark, t.background), contrast,
-                        s.noise_sigma, t.b))
+  if (LitOverZeros(ring_.data(), mask, N, best_o, word | unknown, dark, t.background, contrast, s.noise_sigma, t.b))
     return;
-  if (!EdgesOnBoundaries(ring_.data(), mask, N, best_o, word, unknown, mid)) return;
+  if (!EdgesOnBoundaries(ring_.data(), mask, N, best_o, word, unknown)) return;
   const std::uint32_t code = CodeFromWord(word, N);
   if (!unknown && !IsValidCode(code, N)) return;
   if (!unknown) t.id = code;
@@ -1846,7 +1882,7 @@ template <typename T>
 void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
   Target& t = cand->t;
   const Affine aff(t);
-  const int N = options_.bits, NS = 8, NA = N * NS;
+  const int N = options_.bits;
   constexpr double kStep = 0.05;
   // The level crossing between rho_a (on the side of value va) and rho_b, stepping from rho_a.
   const auto crossing = [&](double cp, double sp, double rho_a, double rho_b, double va, double level) {
@@ -1865,8 +1901,7 @@ void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
   rays_.clear();
   for (int k = 0; k < N; ++k) {
     if (!((cand->word >> k) & 1)) continue;
-    for (int i = 2; i < NS - 2; ++i) {
-      const int j = Wrap(cand->phase + NS * k + i, NA);
+    ForCoreSamples(N, cand->phase, k, [&](int, int j) {
       const double cp = cos_[j], sp = sin_[j];
       double x, y;
       aff.Map(1.5, cp, sp, &x, &y);
@@ -1884,7 +1919,7 @@ void Detector::CorrectPerspective(const ImageView<T>& im, Candidate* cand) {
         const double t3 = crossing(cp, sp, 3.5, 2.5, out, 0.5 * (out + hi));
         if (t3 > 0) rays_.push_back({t3, {0, 3, 8 * cp, -8 * sp}});
       }
-    }
+    });
   }
   Eigen::Vector4d sol = Eigen::Vector4d::Zero();
   for (int pass = 0; pass < 2; ++pass) {
