@@ -552,6 +552,15 @@ void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int 
   });
 }
 
+// Each ring profile's samples summed over each sector's core (ForCoreSamples), the samples left
+// out not counted: Decode's bit test takes them once, the tests after it read them. A sector
+// with no sample at 2.5r is unknown and not summed; neither test reads an unknown sector.
+struct CoreSums {
+  double sum[3][32];  // N <= 20 (Check)
+  int n[3][32];
+  double Mean(int p, int k) const { return sum[p][k] / n[p][k]; }
+};
+
 // Whether something lit lies over a read 0 sector, in front of it or on it. An occluder that is
 // not retro-reflective but lit by the flash (a grey one: brighter than the background, darker
 // than the ring's mid) hides the 1 sectors under it as 0s, and is not darker than the background,
@@ -572,8 +581,8 @@ void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int 
 // The limit is the mirror of OccluderLevel's. In 200 rendered frames with 12 occluders at 0.12 of
 // full scale (background 0.047) the two tests, with the per-profile edge test below, took all 19
 // wrong IDs, and all 10 at 0.25. An occluder as bright as the background shows nothing here.
-bool LitOverZeros(const float* ring, const std::uint8_t* mask, int N, int phase, std::uint32_t ones, double dark,
-                  double background, double contrast, double noise_sigma, double b) {
+bool LitOverZeros(const float* ring, const std::uint8_t* mask, const CoreSums& cores, int N, int phase,
+                  std::uint32_t ones, double dark, double background, double contrast, double noise_sigma, double b) {
   constexpr int kMinSamples = 4;
   const int NA = N * 8;
   const double small = std::max(1.0, 5.0 / b);
@@ -584,20 +593,20 @@ bool LitOverZeros(const float* ring, const std::uint8_t* mask, int N, int phase,
   // one refused).
   const double in_front = std::min(dark, background) + std::max(least, 0.04 * small * small * contrast);
   const double on = dark + least;
-  const auto mean_above = [&](int k, std::initializer_list<int> profiles, double limit) {
-    double sum = 0;
-    int n = 0;
-    ForCoreSamples(N, phase, k, [&](int, int j) {
-      for (const int p : profiles)
-        if (!mask || !mask[p * NA + j]) sum += ring[p * NA + j], ++n;  // left out: not counted
-    });
-    return n >= kMinSamples && sum > limit * n;
-  };
   for (int k = 0; k < N; ++k) {
     if ((ones >> k) & 1) continue;
-    if (mean_above(k, {3, kProfiles}, in_front)) return true;  // the annulus, the inner profile
+    double sum = 0;  // the annulus and the inner profile
+    int n = 0;
+    ForCoreSamples(N, phase, k, [&](int, int j) {
+      for (const int p : {3, kProfiles})
+        if (!mask || !mask[p * NA + j]) sum += ring[p * NA + j], ++n;  // left out: not counted
+    });
+    if (n >= kMinSamples && sum > in_front * n) return true;
     const int before = k ? k - 1 : N - 1, after = k + 1 < N ? k + 1 : 0;
-    if (!((ones >> before) & 1) && !((ones >> after) & 1) && mean_above(k, {0, 1, 2}, on)) return true;
+    if (((ones >> before) & 1) || ((ones >> after) & 1)) continue;
+    sum = 0, n = 0;  // the three ring profiles
+    for (int p = 0; p < 3; ++p) sum += cores.sum[p][k], n += cores.n[p][k];
+    if (n >= kMinSamples && sum > on * n) return true;
   }
   return false;
 }
@@ -617,8 +626,8 @@ bool LitOverZeros(const float* ring, const std::uint8_t* mask, int N, int phase,
 // taken from the brightest tenth of the ring, which at 20 bits is the edges of 1025's only two 1
 // sectors, so every edge of that code lay up to 0.15 of a sector outwards (session 13). Boundaries with
 // a sample left out (a neighbour's sticker) are not tested.
-bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int phase, std::uint32_t word,
-                       std::uint32_t unknown) {
+bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, const CoreSums& cores, int N, int phase,
+                       std::uint32_t word, std::uint32_t unknown) {
   constexpr int NS = 8;
   constexpr double kMaxOffset = 0.15;  // sectors
   const int NA = N * NS;
@@ -631,17 +640,11 @@ bool EdgesOnBoundaries(const float* ring, const std::uint8_t* mask, int N, int p
     bool shown = true;
     for (int p = 0; p < 3 && shown; ++p) {
       const float* v = ring + p * NA;
-      double sum[2] = {0, 0};
-      int count[2] = {0, 0};
-      for (const int s : {k, k2})
-        ForCoreSamples(N, phase, s, [&](int, int j) {
-          if (!mask || !mask[p * NA + j]) sum[s == k2] += v[j], ++count[s == k2];
-        });
-      if (!count[0] || !count[1]) {
+      if (!cores.n[p][k] || !cores.n[p][k2]) {
         shown = false;
         break;
       }
-      const double mid = 0.5 * (sum[0] / count[0] + sum[1] / count[1]);
+      const double mid = 0.5 * (cores.Mean(p, k) + cores.Mean(p, k2));
       double nearest = NS;
       for (int d = -3; d <= 2; ++d) {
         const int j0 = Wrap(first + d, NA), j1 = Wrap(first + d + 1, NA);
@@ -1750,6 +1753,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
   }
   const double margin = 0.2 * contrast;
   std::uint32_t word = 0, unknown = 0;
+  CoreSums cores;
   for (int k = 0; k < N; ++k) {
     double sum = 0;
     int n = 0;
@@ -1763,23 +1767,29 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     const bool bit = sum / n > mid;
     int below = 0, core = 0;
     bool against = false;
-    for (int p = 0; p < 3; ++p)
+    for (int p = 0; p < 3; ++p) {
+      double& sum_p = cores.sum[p][k];
+      int& n_p = cores.n[p][k];
+      sum_p = 0, n_p = 0;
       ForCoreSamples(N, best_o, k, [&](int i, int j) {
         if (!shown(p, j)) return;
         const double v = ring_[p * NA + j];
         const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
         against = against || (bit ? v < mid + m : v > mid - m);
         below += v < hidden;
-        ++core;
+        sum_p += v, ++n_p;
       });
+      core += n_p;
+    }
     if (against) return;
     if (below && 4 * below >= core) return;
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
-  if (LitOverZeros(ring_.data(), mask, N, best_o, word | unknown, dark, t.background, contrast, s.noise_sigma, t.b))
+  if (LitOverZeros(ring_.data(), mask, cores, N, best_o, word | unknown, dark, t.background, contrast, s.noise_sigma,
+                   t.b))
     return;
-  if (!EdgesOnBoundaries(ring_.data(), mask, N, best_o, word, unknown)) return;
+  if (!EdgesOnBoundaries(ring_.data(), mask, cores, N, best_o, word, unknown)) return;
   const std::uint32_t code = CodeFromWord(word, N);
   if (!unknown && !IsValidCode(code, N)) return;
   if (!unknown) t.id = code;
