@@ -43,6 +43,7 @@ struct Scene {
   int w = 320, h = 240;
   std::vector<std::uint8_t> img;
   Scene() : img(w * h, kBackground) {}
+  Scene(int width, int height) : w(width), h(height), img(w * h, kBackground) {}
   // The fraction of pixel (x, y), in 8 × 8 samples, where inside(dx, dy), taken from (ox, oy).
   template <class F>
   static double Coverage(int x, int y, double ox, double oy, F&& inside) {
@@ -360,6 +361,49 @@ TEST(Detector, GreyOccluderOverTheBandOnlyGetsNoWrongId) {
   // are covered, as in the rendered frames' last wrong IDs at 0.12 (session 13). All 12 were
   // misread before the test on the 0 sectors' own cores.
   ExpectNoWrongIdUnderGreyChords({1.9}, 2.25, 0.25, 1.0, 12);
+}
+
+TEST(Detector, WideGreyOccluderOverTheAnnulusGetsNoWrongId) {
+  // A grey occluder over a third of the ring and all beyond it, its edge crossing the annulus
+  // (1.3-1.8r), 6-8 DN over the ground (0.03-0.04 of the contrast), where session 13's test on
+  // the 0 sectors' cores allowed 0.04 over the median of the annulus and the outside. Session
+  // 13's detector read 9 of these 432 wrong.
+  const int bits = 14;
+  const std::vector<std::uint32_t> codes = ValidCodes(bits);
+  Detector det;
+  int tested = 0, unoccluded_read = 0;
+  struct Case {
+    double r;
+    int level;
+  };
+  for (const Case c : {Case{7.0, 6}, Case{7.0, 8}, Case{5.0, 8}}) {
+    for (const double e_r : {1.3, 1.5, 1.7, 1.8}) {
+      for (int ci = 0; ci < 6; ++ci) {
+        const std::uint32_t code = codes[(ci * 7919u) % codes.size()];
+        const double rot = 0.3 + 0.11 * ci;
+        for (int a = 0; a < 6; ++a) {
+          const double angle = 0.05 + a * 2 * kPi / 6 + 0.37 * ci;
+          // 192 px: the noise is taken over cells of 64 px, most of them clear.
+          Scene whole(192, 192), s(192, 192);
+          const double cx = 96.2, cy = 96.4;
+          ++tested;
+          whole.Target(cx, cy, c.r, code, bits, rot);
+          whole.Blur(0.8);
+          whole.Noise(1.5, tested);
+          for (const Target& t : det.Detect(whole.View()).targets) unoccluded_read += t.id == static_cast<std::int64_t>(code);
+          s.Target(cx, cy, c.r, code, bits, rot);
+          s.Occluder(cx, cy, angle, e_r * c.r, 4 * c.r, 6 * c.r, Scene::kBackground + c.level);
+          s.Blur(0.8);
+          s.Noise(1.5, tested);
+          for (const Target& t : det.Detect(s.View()).targets)
+            EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code))
+                << "code " << code << " read " << t.id << ", r " << c.r << ", +" << c.level << " DN, edge at " << e_r
+                << "r, " << angle << " rad";
+        }
+      }
+    }
+  }
+  EXPECT_EQ(unoccluded_read, tested);
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

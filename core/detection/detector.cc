@@ -574,25 +574,30 @@ struct CoreSums {
 //   a fully visible ring of b = 3.3 px in 1000 frames of row 2).
 // - on the hidden sectors themselves, seen where a read 0 sector has 0 sectors on both sides, so
 //   that no blur of the pattern reaches its core: the mean of its core on the three ring
-//   profiles is tested. Fully visible rings lie under 0.011 of the contrast (200 frames each at
-//   14 and 20 bits, b 3–15 px); the five wrong reads left by the first test (at 0.12 of full
-//   scale, 400 frames) at 0.068–0.15 (session 13). Beside a 1 sector the blur reaches up to 0.13
-//   (20 bits, b 3–5 px): there only a model of the blur would tell.
-// The limit is the mirror of OccluderLevel's. In 200 rendered frames with 12 occluders at 0.12 of
-// full scale (background 0.047) the two tests, with the per-profile edge test below, took all 19
-// wrong IDs, and all 10 at 0.25. An occluder as bright as the background shows nothing here.
+//   profiles is tested. Its limit is 0.025 of the contrast, scaled as in front, or 2σ (a mean of
+//   12 samples). Fully visible rings reach 0.6 of it (200 frames each at 14 and 20 bits, b 3–15
+//   px: 0.012 of the contrast, 0.026 for 20084's 9131 at b = 3.8 px); the five wrong reads left
+//   by the test in front (at 0.12 of full scale, 400 frames) lay at 0.068–0.15 (session 13).
+//   Session 13's limit, 0.04 of the contrast over the median of the annulus and the outside,
+//   let wide occluders 6–8 DN over the ground (contrast about 190, their edge across the
+//   annulus) through: 61 wrong IDs in 8640 synthetic cases at r = 7 px, none now (session 14).
+//   Beside a 1 sector the blur reaches up to 0.13 (20 bits, b 3–5 px): there only a model of
+//   the blur would tell.
+// Both are above the ground: the lower quartile of the annulus and the outside (Decode). In 200
+// rendered frames with 12 occluders at 0.12 of full scale (background 0.047) the two tests, with
+// the per-profile edge test below, took all 19 wrong IDs, and all 10 at 0.25. An occluder as
+// bright as the background shows nothing here.
 bool LitOverZeros(const float* ring, const std::uint8_t* mask, const CoreSums& cores, int N, int phase,
-                  std::uint32_t ones, double dark, double background, double contrast, double noise_sigma, double b) {
+                  std::uint32_t ones, double ground, double background, double contrast, double noise_sigma, double b) {
   constexpr int kMinSamples = 4;
   const int NA = N * 8;
   const double small = std::max(1.0, 5.0 / b);
   const double least = std::max(4.0 * noise_sigma, 0.04 * contrast);
-  // In front: the darker of the target's dark and the background around it. On the sectors: the
-  // target's dark, which is the sticker's ground; it can be lighter than the background around
-  // (by about 5 DN, for a contrast of 149, under a fully visible ring at 20 bits that the darker
-  // one refused).
-  const double in_front = std::min(dark, background) + std::max(least, 0.04 * small * small * contrast);
-  const double on = dark + least;
+  // In front: the darker of the ground and the background around the target. On the sectors: the
+  // ground, which can be lighter than the background around (by about 5 DN, for a contrast of 149,
+  // under a fully visible ring at 20 bits that the darker one refused).
+  const double in_front = std::min(ground, background) + std::max(least, 0.04 * small * small * contrast);
+  const double on = ground + std::max(2.0 * noise_sigma, 0.025 * small * small * contrast);
   for (int k = 0; k < N; ++k) {
     if ((ones >> k) & 1) continue;
     double sum = 0;  // the annulus and the inner profile
@@ -1614,10 +1619,10 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
 // from the mid level. A bit is accepted only if the 4 core samples of all three profiles are
 // on its side of mid (the middle two by a margin), no sample of the annulus (1.5r) or of the
 // ring is darker than the background (an occluder), the annulus is dark all round and, in front
-// of the 0 sectors and on them, as dark as the background (LitOverZeros: a grey occluder). The
-// dark level is the median of the annulus and the outside (3.45r); the outside itself may hold
-// parts of a neighbour's ring (targets on the samples are that close) or an occluder next to
-// the target, so it is not tested.
+// of the 0 sectors and on them, as dark as the ground (LitOverZeros: a grey occluder). The
+// dark level is the median of the annulus and the outside (3.45r), the ground their lower
+// quartile; the outside itself may hold parts of a neighbour's ring (targets on the samples are
+// that close) or an occluder next to the target, so it is not tested.
 // With neighbours (`near`, indices into cands_), the samples inside their stickers (1.5 px of
 // blur added) are left out: outside them the image shows this ring whichever is in front, or
 // with both patterns drawn over each other. A sector with under kMinShown of its 12 core
@@ -1702,11 +1707,20 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     for (int k = 0; k < 4; ++k) ring_[kRest[k] * NA + j] = v[k];
     if (!out_ok) ring_[4 * NA + j] = std::numeric_limits<float>::quiet_NaN();
   }
-  m = 0;
-  for (int j = 0; j < 2 * NA; ++j)  // the annulus and the outside
-    if (!std::isnan(ring_[3 * NA + j]) && shown(3, j)) samples_[m++] = ring_[3 * NA + j];
+  const auto dark_samples = [&] {  // the annulus and the outside; Percentile overwrites them
+    int n = 0;
+    for (int j = 0; j < 2 * NA; ++j)
+      if (!std::isnan(ring_[3 * NA + j]) && shown(3, j)) samples_[n++] = ring_[3 * NA + j];
+    return n;
+  };
+  m = dark_samples();
   if (m < NA / 4) return;
   const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
+  // The sticker's ground for LitOverZeros: the median is above it where the blur of the dot and
+  // the ring reaches the annulus and the outside (a synthetic ring of b = 3.9 px and contrast
+  // 186: median 18.1, lower quartile 15.6, background 12.0), and a grey occluder over part of the
+  // outside lifts the median further.
+  const double ground = Percentile(samples_.data(), samples_.data() + dark_samples(), 0.25);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
   // Occluders in front of the target (not retro-reflective) are darker than the background
   // around it: the annulus (beyond 3r is not the target's) or a sector clearly below the local
@@ -1786,7 +1800,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
-  if (LitOverZeros(ring_.data(), mask, cores, N, best_o, word | unknown, dark, t.background, contrast, s.noise_sigma,
+  if (LitOverZeros(ring_.data(), mask, cores, N, best_o, word | unknown, ground, t.background, contrast, s.noise_sigma,
                    t.b))
     return;
   if (!EdgesOnBoundaries(ring_.data(), mask, cores, N, best_o, word, unknown)) return;
