@@ -297,6 +297,27 @@ TEST(Detector, PlainDotRaisedBesideTheRingIsNotTakenForARingBehind) {
   EXPECT_GT(read, 0);  // where the dot hides less than a sector's core, the ring is still read
 }
 
+// A ring of `code` on a copy of `canvas` (blur 0.8 px, noise 1.5 DN drawn from `seed`), drawn
+// alone and with `occlude` over it: expects no ID but `code` under the occluder and returns
+// whether the ring alone is read.
+template <class F>
+bool ReadAloneAndNoWrongIdUnder(Detector& det, const Scene& canvas, double cx, double cy, double r, std::uint32_t code,
+                                int bits, double rot, unsigned seed, F&& occlude) {
+  bool read = false;
+  for (const bool occluded : {false, true}) {
+    Scene s = canvas;
+    s.Target(cx, cy, r, code, bits, rot);
+    if (occluded) occlude(s);
+    s.Blur(0.8);
+    s.Noise(1.5, seed);
+    for (const Target& t : det.Detect(s.View()).targets) {
+      if (!occluded) read = read || t.id == static_cast<std::int64_t>(code);
+      else EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code)) << "code " << code << " read " << t.id;
+    }
+  }
+  return read;
+}
+
 // An occluder lit by the flash (above the background, below the ring's mid) over a chord of the
 // ring, at e from its centre: the 1 sectors under it read as 0s and, where its edge crosses the
 // band in 0 sectors, no edge on the ring shows it. A sector counts as hidden where its arc from
@@ -328,19 +349,10 @@ void ExpectNoWrongIdUnderGreyChords(std::initializer_list<double> e_over_r, doub
         const std::uint32_t left = code & ~hidden & all;
         if ((code & touched & ~hidden) || left == code || !IsValidCode(CodeFromWord(left, bits), bits)) continue;
         ++tested;
-        Scene whole;
-        whole.Target(cx, cy, r, code, bits, rot);
-        whole.Blur(0.8);
-        whole.Noise(1.5, tested);
-        for (const Target& t : det.Detect(whole.View()).targets) unoccluded_read += t.id == static_cast<std::int64_t>(code);
-        Scene s;
-        s.Target(cx, cy, r, code, bits, rot);
-        s.Occluder(cx, cy, angle, e, 3 * r, 6 * r, Scene::kBackground + 20);
-        s.Blur(0.8);
-        s.Noise(1.5, tested);
-        for (const Target& t : det.Detect(s.View()).targets)
-          EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code))
-              << "code " << code << " read " << t.id << ", chord at " << angle << " rad, " << e_r << "r";
+        SCOPED_TRACE(testing::Message() << "chord at " << angle << " rad, " << e_r << "r");
+        unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(), cx, cy, r, code, bits, rot, tested, [&](Scene& s) {
+          s.Occluder(cx, cy, angle, e, 3 * r, 6 * r, Scene::kBackground + 20);
+        });
       }
     }
   }
@@ -383,22 +395,16 @@ TEST(Detector, WideGreyOccluderOverTheAnnulusGetsNoWrongId) {
         const double rot = 0.3 + 0.11 * ci;
         for (int a = 0; a < 6; ++a) {
           const double angle = 0.05 + a * 2 * kPi / 6 + 0.37 * ci;
-          // 192 px: the noise is taken over cells of 64 px, most of them clear.
-          Scene whole(192, 192), s(192, 192);
           const double cx = 96.2, cy = 96.4;
           ++tested;
-          whole.Target(cx, cy, c.r, code, bits, rot);
-          whole.Blur(0.8);
-          whole.Noise(1.5, tested);
-          for (const Target& t : det.Detect(whole.View()).targets) unoccluded_read += t.id == static_cast<std::int64_t>(code);
-          s.Target(cx, cy, c.r, code, bits, rot);
-          s.Occluder(cx, cy, angle, e_r * c.r, 4 * c.r, 6 * c.r, Scene::kBackground + c.level);
-          s.Blur(0.8);
-          s.Noise(1.5, tested);
-          for (const Target& t : det.Detect(s.View()).targets)
-            EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code))
-                << "code " << code << " read " << t.id << ", r " << c.r << ", +" << c.level << " DN, edge at " << e_r
-                << "r, " << angle << " rad";
+          SCOPED_TRACE(testing::Message() << "r " << c.r << ", +" << c.level << " DN, edge at " << e_r << "r, " << angle
+                                          << " rad");
+          // 192 px: the noise is taken over cells of 64 px, most of them clear.
+          unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(192, 192), cx, cy, c.r, code, bits, rot, tested,
+                                                        [&](Scene& s) {
+                                                          s.Occluder(cx, cy, angle, e_r * c.r, 4 * c.r, 6 * c.r,
+                                                                     Scene::kBackground + c.level);
+                                                        });
         }
       }
     }

@@ -554,7 +554,7 @@ void ForCorePoints(const Affine& aff, const double* cos, const double* sin, int 
 
 // Each ring profile's samples summed over each sector's core (ForCoreSamples), the samples left
 // out not counted: Decode's bit test takes them once, the tests after it read them. A sector
-// with no sample at 2.5r is unknown and not summed; neither test reads an unknown sector.
+// with no sample at 2.5r is unknown; neither test reads an unknown sector.
 struct CoreSums {
   double sum[3][32];  // N <= 20 (Check)
   int n[3][32];
@@ -592,11 +592,10 @@ bool LitOverZeros(const float* ring, const std::uint8_t* mask, const CoreSums& c
   constexpr int kMinSamples = 4;
   const int NA = N * 8;
   const double small = std::max(1.0, 5.0 / b);
-  const double least = std::max(4.0 * noise_sigma, 0.04 * contrast);
   // In front: the darker of the ground and the background around the target. On the sectors: the
   // ground, which can be lighter than the background around (by about 5 DN, for a contrast of 149,
   // under a fully visible ring at 20 bits that the darker one refused).
-  const double in_front = std::min(ground, background) + std::max(least, 0.04 * small * small * contrast);
+  const double in_front = std::min(ground, background) + std::max(4.0 * noise_sigma, 0.04 * small * small * contrast);
   const double on = ground + std::max(2.0 * noise_sigma, 0.025 * small * small * contrast);
   for (int k = 0; k < N; ++k) {
     if ((ones >> k) & 1) continue;
@@ -1668,7 +1667,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
   // Ring present: the brightest tenth of the 2.5r profile is well above background, relative
   // to the dot's own brightness (same retro-reflective material).
   float* prof = ring_.data() + NA;
-  samples_.resize(std::max<std::size_t>(samples_.size(), NA * 2));
+  samples_.resize(std::max<std::size_t>(samples_.size(), NA * 4));  // the annulus and the outside, twice
   int m = 0;
   float brightest = -std::numeric_limits<float>::infinity();
   for (int j = 0; j < NA; j += 4) {  // NA = 8N; points outside the frame are sampled at (0, 0) and dropped
@@ -1707,20 +1706,18 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     for (int k = 0; k < 4; ++k) ring_[kRest[k] * NA + j] = v[k];
     if (!out_ok) ring_[4 * NA + j] = std::numeric_limits<float>::quiet_NaN();
   }
-  const auto dark_samples = [&] {  // the annulus and the outside; Percentile overwrites them
-    int n = 0;
-    for (int j = 0; j < 2 * NA; ++j)
-      if (!std::isnan(ring_[3 * NA + j]) && shown(3, j)) samples_[n++] = ring_[3 * NA + j];
-    return n;
-  };
-  m = dark_samples();
+  m = 0;
+  for (int j = 0; j < 2 * NA; ++j)  // the annulus and the outside
+    if (!std::isnan(ring_[3 * NA + j]) && shown(3, j)) samples_[m++] = ring_[3 * NA + j];
   if (m < NA / 4) return;
-  const double dark = Percentile(samples_.data(), samples_.data() + m, 0.5);
+  float* const copy = samples_.data() + m;  // Percentile overwrites its range
+  std::copy(samples_.data(), copy, copy);
+  const double dark = Percentile(samples_.data(), copy, 0.5);
   // The sticker's ground for LitOverZeros: the median is above it where the blur of the dot and
   // the ring reaches the annulus and the outside (a synthetic ring of b = 3.9 px and contrast
   // 186: median 18.1, lower quartile 15.6, background 12.0), and a grey occluder over part of the
   // outside lifts the median further.
-  const double ground = Percentile(samples_.data(), samples_.data() + dark_samples(), 0.25);
+  const double ground = Percentile(copy, copy + m, 0.25);
   const double contrast = ring_hi - dark, mid = 0.5 * (ring_hi + dark);
   // Occluders in front of the target (not retro-reflective) are darker than the background
   // around it: the annulus (beyond 3r is not the target's) or a sector clearly below the local
@@ -1769,18 +1766,8 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
   std::uint32_t word = 0, unknown = 0;
   CoreSums cores;
   for (int k = 0; k < N; ++k) {
-    double sum = 0;
-    int n = 0;
-    ForCoreSamples(N, best_o, k, [&](int, int j) {
-      if (shown(1, j)) sum += prof[j], ++n;
-    });
-    if (!n) {
-      unknown |= 1u << k;
-      continue;
-    }
-    const bool bit = sum / n > mid;
     int below = 0, core = 0;
-    bool against = false;
+    bool against_1 = false, against_0 = false;  // a sample on the wrong side for a 1, for a 0
     for (int p = 0; p < 3; ++p) {
       double& sum_p = cores.sum[p][k];
       int& n_p = cores.n[p][k];
@@ -1789,13 +1776,19 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
         if (!shown(p, j)) return;
         const double v = ring_[p * NA + j];
         const double m = (i == 2 || i == NS - 3) ? 0.0 : margin;  // core ends: right side of mid
-        against = against || (bit ? v < mid + m : v > mid - m);
+        against_1 = against_1 || v < mid + m;
+        against_0 = against_0 || v > mid - m;
         below += v < hidden;
         sum_p += v, ++n_p;
       });
       core += n_p;
     }
-    if (against) return;
+    if (!cores.n[1][k]) {
+      unknown |= 1u << k;
+      continue;
+    }
+    const bool bit = cores.Mean(1, k) > mid;
+    if (bit ? against_1 : against_0) return;
     if (below && 4 * below >= core) return;
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
