@@ -195,6 +195,13 @@ long PeakRssKb() {
 }  // namespace
 
 int main(int argc, char** argv) {
+  // OpenCV allocates a binary image on every call (5-12 MB). Whether glibc serves it from the
+  // heap or maps it afresh (page faults on each call) follows its dynamic mmap threshold, that is
+  // the process's allocation history: the contour pipeline's time on one frame changed twofold
+  // between two builds of this bench that differed only in the detector. Fixed thresholds above
+  // the frames' sizes serve every such buffer from the heap, in every build.
+  if (!mallopt(M_MMAP_THRESHOLD, 32 << 20) || !mallopt(M_TRIM_THRESHOLD, 256 << 20))
+    std::fprintf(stderr, "mallopt failed: OpenCV's timings may depend on the allocation history\n");
   std::string dir = argc > 1 ? argv[1] : std::string(PHOTOPOSE_SOURCE_DIR) + "/../shared/samples";
   std::ifstream probe(dir + "/truth.json");
   if (!probe) dir = std::string(PHOTOPOSE_SOURCE_DIR) + "/../../shared/samples";

@@ -299,10 +299,11 @@ TEST(Detector, PlainDotRaisedBesideTheRingIsNotTakenForARingBehind) {
 
 // A ring of `code` on a copy of `canvas` (blur 0.8 px, noise 1.5 DN drawn from `seed`), drawn
 // alone and with `occlude` over it: expects no ID but `code` under the occluder and returns
-// whether the ring alone is read.
+// whether the ring alone is read; the noise σ the detector took under the occluder goes to
+// `occluded_sigma` if given.
 template <class F>
 bool ReadAloneAndNoWrongIdUnder(Detector& det, const Scene& canvas, double cx, double cy, double r, std::uint32_t code,
-                                int bits, double rot, unsigned seed, F&& occlude) {
+                                int bits, double rot, unsigned seed, double* occluded_sigma, F&& occlude) {
   bool read = false;
   for (const bool occluded : {false, true}) {
     Scene s = canvas;
@@ -310,7 +311,9 @@ bool ReadAloneAndNoWrongIdUnder(Detector& det, const Scene& canvas, double cx, d
     if (occluded) occlude(s);
     s.Blur(0.8);
     s.Noise(1.5, seed);
-    for (const Target& t : det.Detect(s.View()).targets) {
+    const DetectionResult& d = det.Detect(s.View());
+    if (occluded && occluded_sigma) *occluded_sigma = d.summary.noise_sigma;
+    for (const Target& t : d.targets) {
       if (!occluded) read = read || t.id == static_cast<std::int64_t>(code);
       else EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code)) << "code " << code << " read " << t.id;
     }
@@ -350,7 +353,7 @@ void ExpectNoWrongIdUnderGreyChords(std::initializer_list<double> e_over_r, doub
         if ((code & touched & ~hidden) || left == code || !IsValidCode(CodeFromWord(left, bits), bits)) continue;
         ++tested;
         SCOPED_TRACE(testing::Message() << "chord at " << angle << " rad, " << e_r << "r");
-        unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(), cx, cy, r, code, bits, rot, tested, [&](Scene& s) {
+        unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(), cx, cy, r, code, bits, rot, tested, nullptr, [&](Scene& s) {
           s.Occluder(cx, cy, angle, e, 3 * r, 6 * r, Scene::kBackground + 20);
         });
       }
@@ -375,41 +378,62 @@ TEST(Detector, GreyOccluderOverTheBandOnlyGetsNoWrongId) {
   ExpectNoWrongIdUnderGreyChords({1.9}, 2.25, 0.25, 1.0, 12);
 }
 
-TEST(Detector, WideGreyOccluderOverTheAnnulusGetsNoWrongId) {
-  // A grey occluder over a third of the ring and all beyond it, its edge crossing the annulus
-  // (1.3-1.8r), 6-8 DN over the ground (0.03-0.04 of the contrast), where session 13's test on
-  // the 0 sectors' cores allowed 0.04 over the median of the annulus and the outside. Session
-  // 13's detector read 9 of these 432 wrong.
+// A grey occluder over a third of the ring and all beyond it (4r wide, 12r long), its edge
+// crossing the annulus at e from the centre, `level` DN over the ground, in a `size` px frame:
+// `n_codes` codes × `n_dirs` directions per (r, level) and e. Returns the cases and, through
+// `sigma_max`, the largest noise σ the detector took from the occluded frames.
+struct Band {
+  double r;
+  int level;
+};
+int ExpectNoWrongIdUnderWideGreyBands(int size, std::initializer_list<Band> bands, std::initializer_list<double> e_over_r,
+                                      int n_codes, int n_dirs, double* sigma_max) {
   const int bits = 14;
   const std::vector<std::uint32_t> codes = ValidCodes(bits);
+  const double cx = size / 2 + 0.2, cy = size / 2 + 0.4;
   Detector det;
   int tested = 0, unoccluded_read = 0;
-  struct Case {
-    double r;
-    int level;
-  };
-  for (const Case c : {Case{7.0, 6}, Case{7.0, 8}, Case{5.0, 8}}) {
-    for (const double e_r : {1.3, 1.5, 1.7, 1.8}) {
-      for (int ci = 0; ci < 6; ++ci) {
+  for (const Band c : bands) {
+    for (const double e_r : e_over_r) {
+      for (int ci = 0; ci < n_codes; ++ci) {
         const std::uint32_t code = codes[(ci * 7919u) % codes.size()];
         const double rot = 0.3 + 0.11 * ci;
-        for (int a = 0; a < 6; ++a) {
-          const double angle = 0.05 + a * 2 * kPi / 6 + 0.37 * ci;
-          const double cx = 96.2, cy = 96.4;
+        for (int a = 0; a < n_dirs; ++a) {
+          const double angle = 0.05 + a * 2 * kPi / n_dirs + 0.37 * ci;
           ++tested;
           SCOPED_TRACE(testing::Message() << "r " << c.r << ", +" << c.level << " DN, edge at " << e_r << "r, " << angle
                                           << " rad");
-          // 192 px: the noise is taken over cells of 64 px, most of them clear.
-          unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(192, 192), cx, cy, c.r, code, bits, rot, tested,
-                                                        [&](Scene& s) {
+          double sigma = 0;
+          unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(size, size), cx, cy, c.r, code, bits, rot, tested,
+                                                        &sigma, [&](Scene& s) {
                                                           s.Occluder(cx, cy, angle, e_r * c.r, 4 * c.r, 6 * c.r,
                                                                      Scene::kBackground + c.level);
                                                         });
+          *sigma_max = std::max(*sigma_max, sigma);
         }
       }
     }
   }
   EXPECT_EQ(unoccluded_read, tested);
+  return tested;
+}
+
+TEST(Detector, WideGreyOccluderOverTheAnnulusGetsNoWrongId) {
+  // 6-8 DN over the ground (0.03-0.04 of the contrast), where session 13's test on the 0
+  // sectors' cores allowed 0.04 over the median of the annulus and the outside. Session 13's
+  // detector read 9 of these 432 wrong. 192 px: the noise is taken over cells of 64 px.
+  double sigma_max = 0;
+  EXPECT_EQ(ExpectNoWrongIdUnderWideGreyBands(192, {{7.0, 6}, {7.0, 8}, {5.0, 8}}, {1.3, 1.5, 1.7, 1.8}, 6, 6, &sigma_max), 432);
+}
+
+TEST(Detector, GreyOccluderInAOneCellFrameGetsNoWrongId) {
+  // A 62 px frame is one cell of the noise grid, half of it ring and occluder. Measured as the
+  // levels' MAD alone, σ was 5-6 DN on average here for 1.5 DN of noise, up to 19 (the tests on
+  // the ring, in units of σ, that much weaker), and session 14's detector read 20 of these 720
+  // wrong.
+  double sigma_max = 0;
+  EXPECT_EQ(ExpectNoWrongIdUnderWideGreyBands(62, {{7.0, 10}, {7.0, 15}}, {1.3, 1.6, 1.9}, 10, 12, &sigma_max), 720);
+  EXPECT_LE(sigma_max, 3.0);  // in steps of 0.74 DN: the median of 64 integer |h|
 }
 
 TEST(Detector, MirroredRingIsNotReadAsTheSameCode) {

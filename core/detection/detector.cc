@@ -1250,8 +1250,16 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 
 // Background per grid cell: the median of a sparse sample (targets cover a small part of a
 // cell), then a 3x3 median over cells so that a cell filled by one large target still gets
-// the background around it. Noise σ: the median over cells of 1.4826·MAD. Samples are
-// integers, so the medians are found bit by bit (SelectKey), without quickselect's branches.
+// the background around it. Noise σ: the smaller of two medians over cells, of the levels'
+// 1.4826·MAD and of 1.4826·median |h| / 2, h = p(x,y) − p(x+1,y) − p(x,y+1) + p(x+1,y+1) at the
+// same samples (σ_h = 2σ for white noise; in at most 256 cells spread over the frame, as their
+// median needs no more and the second row costs memory traffic). Each errs high in its own way: the MAD counts what
+// covers a cell (a ring and an occluder over half of a one-cell frame made σ up to 13 times the
+// noise, and every test in units of σ as much weaker); h cancels flat areas and slopes but not
+// edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN: rounding alone is 0.29 DN
+// and a dim 8-bit frame's MAD is 0; with 0.5 DN occluders 2 DN under the ground of a frame
+// exposed at a fifth were not seen (docs/detection.md). Samples are integers, so the medians
+// are found bit by bit (SelectKey), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -1262,6 +1270,9 @@ void Detector::Background(const ImageView<T>& im) {
   grid_med_.resize(grid_w_ * grid_h_);
   noise_.resize(grid_w_ * grid_h_);
   cell_samples_.resize((cell / step + 1) * (cell / step + 1));
+  int diff_step = 1;  // h in every diff_step-th cell in x and y, at most 256 cells
+  while (((grid_w_ + diff_step - 1) / diff_step) * ((grid_h_ + diff_step - 1) / diff_step) > 256) ++diff_step;
+  noise_diff_.clear();
   // Samples in the pixels' width: 8-bit keys are counted 16 at a time (n <= 15² < 256 per cell).
   T* v = reinterpret_cast<T*>(cell_samples_.data());
   for (int gy = 0; gy < grid_h_; ++gy) {
@@ -1275,6 +1286,17 @@ void Detector::Background(const ImageView<T>& im) {
       for (int k = 0; k < n; ++k) v[k] = static_cast<T>(std::abs(v[k] - med));
       grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
       noise_[gy * grid_w_ + gx] = 1.4826f * SelectKey(v, n, MedianRank(n));
+      if (gx % diff_step || gy % diff_step) continue;
+      // |h| beyond T's range is clamped: only their median is wanted.
+      n = 0;
+      const int x_end = std::min(x1, im.width - 1);
+      for (int y = gy * cell + step / 2; y < y1; y += step) {
+        const T* r0 = im.data + std::min(y, im.height - 2) * im.stride;
+        const T* r1 = r0 + im.stride;
+        for (int x = gx * cell + step / 2; x < x_end; x += step)
+          v[n++] = static_cast<T>(std::min<int>(std::abs(r0[x] - r0[x + 1] - r1[x] + r1[x + 1]), std::numeric_limits<T>::max()));
+      }
+      if (n) noise_diff_.push_back(0.7413f * SelectKey(v, n, MedianRank(n)));
     }
   }
   std::uint16_t* g = cell_samples_.data();
@@ -1290,7 +1312,9 @@ void Detector::Background(const ImageView<T>& im) {
   const auto mid = grid_med_.begin() + MedianRank(grid_med_.size());
   std::nth_element(grid_med_.begin(), mid, grid_med_.end());
   result_.summary.background_median = *mid;
-  result_.summary.noise_sigma = std::max(0.5f, Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5));
+  const float levels = Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5);
+  const float diffs = noise_diff_.empty() ? levels : Percentile(noise_diff_.data(), noise_diff_.data() + noise_diff_.size(), 0.5);
+  result_.summary.noise_sigma = std::max(0.4f, std::min(levels, diffs));
 }
 
 // Threshold, run-length encoding and union-find in one pass over the rows. The threshold

@@ -159,7 +159,7 @@ class Detector {
   DetectionResult result_;
   // background grid
   int grid_w_ = 0, grid_h_ = 0;
-  std::vector<float> grid_bg_, samples_, noise_;
+  std::vector<float> grid_bg_, samples_, noise_, noise_diff_;
   std::vector<std::uint16_t> grid_med_, cell_samples_;
   // segmentation
   std::vector<float> thr_row_f_;
