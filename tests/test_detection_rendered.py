@@ -113,8 +113,9 @@ def test_grey_occluders_get_no_wrong_id(level, seeds):
 def test_dim_frames_get_no_wrong_id():
     # Exposed at a fifth (gain 0.2) the dark occluders are 2 DN under a ground of 2.4 DN; with the
     # noise σ at the floor of 0.5 DN they were within 4σ of it, and these frames of row 2 gave
-    # wrong IDs before session 15's floor of 0.4 DN (docs/detection.md, "In dim frames").
-    stats = evaluate_rendered([62022, 62050, 62051, 62056], occluders=12, glints=8, cable_ties=4, gain=0.2)
+    # wrong IDs before session 15's floor of 0.4 DN; 2537 (sectors 1.2-1.4 DN under the ground)
+    # before the test on a 0 sector's mean (docs/detection.md, "In dim frames").
+    stats = evaluate_rendered([62022, 62050, 62051, 62056, 2537], occluders=12, glints=8, cable_ties=4, gain=0.2)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     assert stats.n_decoded == stats.n_coded, stats.unread
     assert stats.n_occluded_coded > 0

@@ -1791,6 +1791,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
   CoreSums cores;
   for (int k = 0; k < N; ++k) {
     int below = 0, core = 0;
+    double core_sum = 0;
     bool against_1 = false, against_0 = false;  // a sample on the wrong side for a 1, for a 0
     for (int p = 0; p < 3; ++p) {
       double& sum_p = cores.sum[p][k];
@@ -1806,6 +1807,7 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
         sum_p += v, ++n_p;
       });
       core += n_p;
+      core_sum += sum_p;
     }
     if (!cores.n[1][k]) {
       unknown |= 1u << k;
@@ -1814,6 +1816,10 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     const bool bit = cores.Mean(1, k) > mid;
     if (bit ? against_1 : against_0) return;
     if (below && 4 * below >= core) return;
+    // A mean that far under the background hides the sector too. In a dim frame a dark occluder
+    // is 1-2 DN under the ground, within one sample's 4σ but not a mean's (2537 at gain 0.2:
+    // three sectors at 0.6-0.8 DN over 12 samples on a ground of 2.0, 2 of 12 samples under 0.4).
+    if (!bit && core_sum < core * (t.background - std::max(4.0 * s.noise_sigma / std::sqrt(core), 0.03 * contrast))) return;
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
