@@ -1252,11 +1252,11 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 // cell), then a 3x3 median over cells so that a cell filled by one large target still gets
 // the background around it. Noise σ: the smaller of two medians over cells, of the levels'
 // 1.4826·MAD and of 1.4826·median |h| / 2, h = p(x,y) − p(x+1,y) − p(x,y+1) + p(x+1,y+1) at the
-// same samples (σ_h = 2σ for white noise; in at most 256 cells spread over the frame, as their
-// median needs no more and the second row costs memory traffic). Each errs high in its own way: the MAD counts what
-// covers a cell (a ring and an occluder over half of a one-cell frame made σ up to 13 times the
-// noise, and every test in units of σ as much weaker); h cancels flat areas and slopes but not
-// edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN: rounding alone is 0.29 DN
+// same samples (σ_h = 2σ for white noise), in at most 256 cells spread over the frame: their
+// median needs no more, and h's second row costs memory traffic. Each errs high in its own way:
+// the MAD counts what covers a cell (a ring and an occluder over half of a one-cell frame made σ
+// up to 13 times the noise, and every test in units of σ as much weaker); h cancels flat areas
+// and slopes but not edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN: rounding alone is 0.29 DN
 // and a dim 8-bit frame's MAD is 0; with 0.5 DN occluders 2 DN under the ground of a frame
 // exposed at a fifth were not seen (docs/detection.md). Samples are integers, so the medians
 // are found bit by bit (SelectKey), without quickselect's branches.
@@ -1294,7 +1294,8 @@ void Detector::Background(const ImageView<T>& im) {
         const T* r0 = im.data + std::min(y, im.height - 2) * im.stride;
         const T* r1 = r0 + im.stride;
         for (int x = gx * cell + step / 2; x < x_end; x += step)
-          v[n++] = static_cast<T>(std::min<int>(std::abs(r0[x] - r0[x + 1] - r1[x] + r1[x + 1]), std::numeric_limits<T>::max()));
+          v[n++] = static_cast<T>(
+              std::min<int>(std::abs(r0[x] - r0[x + 1] - r1[x] + r1[x + 1]), std::numeric_limits<T>::max()));
       }
       if (n) noise_diff_.push_back(0.7413f * SelectKey(v, n, MedianRank(n)));
     }
@@ -1313,7 +1314,8 @@ void Detector::Background(const ImageView<T>& im) {
   std::nth_element(grid_med_.begin(), mid, grid_med_.end());
   result_.summary.background_median = *mid;
   const float levels = Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5);
-  const float diffs = noise_diff_.empty() ? levels : Percentile(noise_diff_.data(), noise_diff_.data() + noise_diff_.size(), 0.5);
+  const float diffs =
+      noise_diff_.empty() ? levels : Percentile(noise_diff_.data(), noise_diff_.data() + noise_diff_.size(), 0.5);
   result_.summary.noise_sigma = std::max(0.4f, std::min(levels, diffs));
 }
 
@@ -1819,7 +1821,8 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     // A mean that far under the background hides the sector too. In a dim frame a dark occluder
     // is 1-2 DN under the ground, within one sample's 4σ but not a mean's (2537 at gain 0.2:
     // three sectors at 0.6-0.8 DN over 12 samples on a ground of 2.0, 2 of 12 samples under 0.4).
-    if (!bit && core_sum < core * (t.background - std::max(4.0 * s.noise_sigma / std::sqrt(core), 0.03 * contrast))) return;
+    const double mean_hidden = t.background - std::max(4.0 * s.noise_sigma / std::sqrt(core), 0.03 * contrast);
+    if (!bit && core_sum < core * mean_hidden) return;
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
