@@ -381,13 +381,13 @@ TEST(Detector, GreyOccluderOverTheBandOnlyGetsNoWrongId) {
 // A grey occluder over a third of the ring and all beyond it (4r wide, 12r long), its edge
 // crossing the annulus at e from the centre, `level` DN over the ground, in a `size` px frame:
 // `n_codes` codes × `n_dirs` directions per (r, level) and e. Returns the cases and, through
-// `sigma_max`, the largest noise σ the detector took from the occluded frames.
+// `sigma_max` if given, the largest noise σ the detector took from the occluded frames.
 struct Band {
   double r;
   int level;
 };
 int ExpectNoWrongIdUnderWideGreyBands(int size, std::initializer_list<Band> bands, std::initializer_list<double> e_over_r,
-                                      int n_codes, int n_dirs, double* sigma_max) {
+                                      int n_codes, int n_dirs, double* sigma_max = nullptr) {
   const int bits = 14;
   const std::vector<std::uint32_t> codes = ValidCodes(bits);
   const double cx = size / 2 + 0.2, cy = size / 2 + 0.4;
@@ -405,11 +405,11 @@ int ExpectNoWrongIdUnderWideGreyBands(int size, std::initializer_list<Band> band
                                           << " rad");
           double sigma = 0;
           unoccluded_read += ReadAloneAndNoWrongIdUnder(det, Scene(size, size), cx, cy, c.r, code, bits, rot, tested,
-                                                        &sigma, [&](Scene& s) {
+                                                        sigma_max ? &sigma : nullptr, [&](Scene& s) {
                                                           s.Occluder(cx, cy, angle, e_r * c.r, 4 * c.r, 6 * c.r,
                                                                      Scene::kBackground + c.level);
                                                         });
-          *sigma_max = std::max(*sigma_max, sigma);
+          if (sigma_max) *sigma_max = std::max(*sigma_max, sigma);
         }
       }
     }
@@ -422,8 +422,7 @@ TEST(Detector, WideGreyOccluderOverTheAnnulusGetsNoWrongId) {
   // 6-8 DN over the ground (0.03-0.04 of the contrast), where session 13's test on the 0
   // sectors' cores allowed 0.04 over the median of the annulus and the outside. Session 13's
   // detector read 9 of these 432 wrong. 192 px: the noise is taken over cells of 64 px.
-  double sigma_max = 0;
-  EXPECT_EQ(ExpectNoWrongIdUnderWideGreyBands(192, {{7.0, 6}, {7.0, 8}, {5.0, 8}}, {1.3, 1.5, 1.7, 1.8}, 6, 6, &sigma_max), 432);
+  EXPECT_EQ(ExpectNoWrongIdUnderWideGreyBands(192, {{7.0, 6}, {7.0, 8}, {5.0, 8}}, {1.3, 1.5, 1.7, 1.8}, 6, 6), 432);
 }
 
 TEST(Detector, GreyOccluderInAOneCellFrameGetsNoWrongId) {

@@ -1256,10 +1256,10 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
 // median needs no more, and h's second row costs memory traffic. Each errs high in its own way:
 // the MAD counts what covers a cell (a ring and an occluder over half of a one-cell frame made σ
 // up to 13 times the noise, and every test in units of σ as much weaker); h cancels flat areas
-// and slopes but not edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN: rounding alone is 0.29 DN
-// and a dim 8-bit frame's MAD is 0; with 0.5 DN occluders 2 DN under the ground of a frame
-// exposed at a fifth were not seen (docs/detection.md). Samples are integers, so the medians
-// are found bit by bit (SelectKey), without quickselect's branches.
+// and slopes but not edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN:
+// rounding alone is 0.29 DN and a dim 8-bit frame's MAD is 0; with 0.5 DN occluders 2 DN under
+// the ground of a frame exposed at a fifth were not seen (docs/detection.md). Samples are
+// integers, so the medians are found bit by bit (SelectKey), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -1818,11 +1818,11 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     const bool bit = cores.Mean(1, k) > mid;
     if (bit ? against_1 : against_0) return;
     if (below && 4 * below >= core) return;
-    // A mean that far under the background hides the sector too. In a dim frame a dark occluder
-    // is 1-2 DN under the ground, within one sample's 4σ but not a mean's (2537 at gain 0.2:
-    // three sectors at 0.6-0.8 DN over 12 samples on a ground of 2.0, 2 of 12 samples under 0.4).
-    const double mean_hidden = t.background - std::max(4.0 * s.noise_sigma / std::sqrt(core), 0.03 * contrast);
-    if (!bit && core_sum < core * mean_hidden) return;
+    // A 0 sector's mean under OccluderLevel, with the σ of a mean of its samples, is hidden too. In
+    // a dim frame a dark occluder is 1-2 DN under the ground, within one sample's 4σ but not a
+    // mean's (2537 at gain 0.2: three sectors at 0.6-0.8 DN over 12 samples on a ground of 2.0,
+    // 2 of 12 samples under 0.4).
+    if (!bit && core_sum < core * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(core))) return;
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
