@@ -110,6 +110,17 @@ def test_grey_occluders_get_no_wrong_id(level, seeds):
     assert stats.n_occluded_coded > 0
 
 
+def test_lit_occluders_leave_no_piece_of_a_ring_as_a_dot():
+    # An occluder lit above threshold that cuts a coded target's dot joins it to pieces of its
+    # ring; split at half maximum the cut dot is no ellipse and a piece of a 1 sector passed for a
+    # plain dot: these five frames of row 2 at that level (every false positive of its 1000 frames)
+    # before session 16 (docs/detection.md, "Occluders of any grey").
+    stats = evaluate_rendered([2045, 2079, 2195, 2627, 2695], occluders=12, glints=8, cable_ties=4, occluder_level=0.12,
+                              background_slope=(0.0, 0.0))
+    assert stats.false_positives == [], stats.false_positives
+    assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
+
+
 def test_dim_frames_get_no_wrong_id():
     # Exposed at a fifth (gain 0.2) the dark occluders are 2 DN under a ground of 2.4 DN; with the
     # noise σ at the floor of 0.5 DN they were within 4σ of it, and these frames of row 2 gave

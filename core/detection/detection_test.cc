@@ -539,6 +539,35 @@ TEST(Detector, DotsSplitFromOneBlobAreNotReported) {
   }
 }
 
+TEST(Detector, PiecesOfARingWhoseDotALitOccluderCutsAreNotReported) {
+  // An occluder lit above threshold across a coded target joins the cut dot and what is left of
+  // the ring into one component; at half maximum it splits into the dot, no ellipse now, and
+  // pieces of 1 sectors, some of them round enough to pass for plain dots (rendered frames at
+  // occluder_level 0.12: 2045, 2079, 2195). Nothing but the dot may be reported, and no wrong ID.
+  const std::vector<std::uint32_t> codes = ValidCodes(14);
+  const double r = 6.0, cx = 85.3, cy = 75.6;
+  int cases = 0, pieces = 0;
+  for (int i = 0; i < 12; ++i) {
+    const std::uint32_t code = codes[(37 * i + 11) % codes.size()];
+    for (const double e_over_r : {-0.3, 0.0, 0.3, 0.6})
+      for (int j = 0; j < 8; ++j) {
+        const double angle = 0.2 + 0.785 * j;
+        Scene s(170, 150);
+        s.Target(cx, cy, r, code, 14, 0.1 * i);
+        s.Occluder(cx, cy, angle, e_over_r * r, 40, 60, 45);
+        s.Blur(0.8);
+        s.Noise(1.5, 100 + cases);
+        Detector det;
+        for (const Target& t : det.Detect(s.View()).targets) {
+          pieces += std::hypot(t.x - cx, t.y - cy) > 1.5 * r;
+          EXPECT_TRUE(t.id == -1 || t.id == static_cast<std::int64_t>(code)) << "code " << code << ", read " << t.id;
+        }
+        ++cases;
+      }
+  }
+  EXPECT_EQ(pieces, 0) << "in " << cases << " cases";
+}
+
 TEST(Detector, RingSectorsAreNotReportedAsDots) {
   // A sector of a 16-20-bit ring (of a 4 px dot, blur σ 0.8 px) is about as long as wide and
   // passes the ellipse tests: alone (its dot hidden) it was reported as a plain dot, in each of

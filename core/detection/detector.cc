@@ -1236,15 +1236,24 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
   if (split_comps_.size() < 2) return;
   std::sort(split_comps_.begin(), split_comps_.end(), [](const Component& p, const Component& q) { return p.area > q.area; });
   const std::size_t first = cands_.size();
+  int misshapen = 0;  // parts that are no ellipse, or tapered like a ring sector
   for (std::size_t k = 0; k < split_comps_.size(); ++k) {
     if (split_comps_[k].suppressed) continue;
     Candidate cand;
-    if (Measure(image, split_comps_[k], &cand)) Accept(image, &cand, next, k + 1);
+    const std::size_t before = cands_.size();
+    if (Measure(image, split_comps_[k], &cand)) {
+      Accept(image, &cand, next, k + 1);
+      misshapen += cands_.size() == before;
+    } else {
+      misshapen += shape_rejected_;
+    }
   }
-  // Two plain dots joined above threshold: the grounds of plain targets keep their dots apart,
-  // but adjacent sectors of a 16-20-bit ring whose dot is not measured split like this.
+  // A plain dot joined above threshold to another plain dot or to something misshapen: the
+  // grounds of plain targets keep their dots apart from all but what lies over them, whereas
+  // adjacent sectors of a 16-20-bit ring whose dot is not measured split like this, and so do a
+  // dot cut by a lit occluder and the pieces of its ring.
   const auto plain = [](const Candidate& o) { return !o.t.coded; };
-  if (std::count_if(cands_.begin() + first, cands_.end(), plain) >= 2)
+  if (std::count_if(cands_.begin() + first, cands_.end(), plain) + misshapen >= 2)
     for (auto o = cands_.begin() + first; o != cands_.end(); ++o) o->segment = o->segment || plain(*o);
 }
 
