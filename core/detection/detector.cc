@@ -1147,17 +1147,17 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
 }
 
 // Reads the ring of a measured dot and keeps it, unless it is a plain dot tapered like a ring
-// sector; a dot with a ring claims the components after `next` in comp_order_ (and the split
-// parts from `split_next`) that lie in its ring zone.
+// sector (returns whether kept); a dot with a ring claims the components after `next` in
+// comp_order_ (and the split parts from `split_next`) that lie in its ring zone.
 template <typename T>
-void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
+bool Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next) {
   Decode(image, cand);
   if (!cand->t.coded && Tapered(image, cand->t, result_.summary.noise_sigma)) {
     ++result_.summary.rejected_shape;
-    return;
+    return false;
   }
   cands_.push_back(*cand);
-  if (!cand->t.coded) return;
+  if (!cand->t.coded) return true;
   const Affine aff(cand->t);
   const double zone = RingZone(cand->t), reach = zone * cand->t.a;
   const auto claim = [&](Component& e) {
@@ -1168,6 +1168,7 @@ void Detector::Accept(const ImageView<T>& image, Candidate* cand, std::size_t ne
   };
   for (std::size_t j = next; j < comp_order_.size(); ++j) claim(comps_[comp_order_[j]]);
   for (std::size_t j = split_next; j < split_comps_.size(); ++j) claim(split_comps_[j]);
+  return true;
 }
 
 // Ring segments that were measured as dots are dropped once all components are: a dot from a
@@ -1240,13 +1241,8 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
   for (std::size_t k = 0; k < split_comps_.size(); ++k) {
     if (split_comps_[k].suppressed) continue;
     Candidate cand;
-    const std::size_t before = cands_.size();
-    if (Measure(image, split_comps_[k], &cand)) {
-      Accept(image, &cand, next, k + 1);
-      misshapen += cands_.size() == before;
-    } else {
-      misshapen += shape_rejected_;
-    }
+    if (Measure(image, split_comps_[k], &cand)) misshapen += !Accept(image, &cand, next, k + 1);
+    else misshapen += shape_rejected_;
   }
   // A plain dot joined above threshold to another plain dot or to something misshapen: the
   // grounds of plain targets keep their dots apart from all but what lies over them, whereas

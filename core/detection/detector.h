@@ -139,7 +139,7 @@ class Detector {
   template <typename T> void Segment(const ImageView<T>& image);
   template <typename T> bool Measure(const ImageView<T>& image, const Component& c, Candidate* out);
   template <typename T> void Decode(const ImageView<T>& image, Candidate* cand, const int* near = nullptr, int n_near = 0);
-  template <typename T> void Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next);
+  template <typename T> bool Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next);
   template <typename T> void Split(const ImageView<T>& image, const Component& c, std::size_t next);
   template <typename T> double Centroid(const ImageView<T>& image, Candidate* cand);
   template <typename T> void CorrectPerspective(const ImageView<T>& image, Candidate* cand);
