@@ -132,6 +132,16 @@ def test_dim_frames_get_no_wrong_id():
     assert stats.n_occluded_coded > 0
 
 
+def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot():
+    # At gain 0.2 the ground is 2.4 DN and the occluders 0.5 DN. A dark occluder that cuts a coded
+    # target's dot leaves a piece of a 1 sector beside it, which is refused as next to an occluder
+    # only if its background is not taken as the integer median 2 DN: these two frames of row 2
+    # gave one false positive each before session 17 (docs/detection.md, "In dim frames").
+    stats = evaluate_rendered([2079, 2761], occluders=12, glints=8, cable_ties=4, gain=0.2)
+    assert stats.false_positives == [], stats.false_positives
+    assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
+
+
 @pytest.mark.parametrize("item, says", [("nokey=1", "expected KEY=VALUE"), ("occluders=3", "what the rows vary"),
                                         ("peak=abc", "not a number"), ("peak=-1", "peak must be")])
 def test_bench_refuses_a_bad_render_option(item, says):
@@ -181,6 +191,17 @@ def test_rings_the_image_leaves_ambiguous_are_read_with_the_field_codes():
     stats = evaluate_rendered([191, 752])
     assert {(191, 753), (752, 455)} <= set(stats.unread) and stats.wrong_ids == []
     stats = evaluate_rendered([191, 752, 821, 860, 923], field_codes=True)
+    assert stats.unread == [] and stats.wrong_ids == [], (stats.unread, stats.wrong_ids)
+
+
+def test_with_the_field_codes_a_neighbour_in_front_must_show_a_listed_code():
+    # 2361's 581 overlaps the sticker of 1013, 48 mm behind it. Three of its sectors lie under
+    # that sticker, and 1013's ring read through 581's, as if 1013 were in front, is a valid code
+    # (1277): open, 581 is unread, and so it was with the field's codes, two of which fit its
+    # known bits. 1277 is not listed, so with the field's codes 1013 cannot be in front (session 17).
+    stats = evaluate_rendered([2361], occluders=12, glints=8, cable_ties=4)
+    assert (2361, 581) in stats.unread and stats.wrong_ids == []
+    stats = evaluate_rendered([2361], occluders=12, glints=8, cable_ties=4, field_codes=True)
     assert stats.unread == [] and stats.wrong_ids == [], (stats.unread, stats.wrong_ids)
 
 

@@ -522,6 +522,19 @@ TEST(Detector, FeaturelessFramesGiveNothing) {
   EXPECT_TRUE(det.Detect(ImageView<std::uint16_t>{noise.data(), 300, 200, 300}).targets.empty());
 }
 
+TEST(Detector, BackgroundLiesBetweenIntegerLevels) {
+  // A dim ground: 60 % of the pixels at 2 DN, 40 % at 3 (mean 2.4); the integer median is 2. And
+  // the same shifted up by 4 bits (a 12-bit sensor in 16-bit pixels), where the step is 16.
+  std::mt19937 rng(3);
+  std::bernoulli_distribution three(0.4);
+  std::vector<std::uint8_t> img(640 * 512);
+  std::vector<std::uint16_t> img16(img.size());
+  for (std::size_t i = 0; i < img.size(); ++i) img[i] = three(rng) ? 3 : 2, img16[i] = static_cast<std::uint16_t>(img[i] << 4);
+  Detector det;
+  EXPECT_NEAR(det.Detect(ImageView<std::uint8_t>{img.data(), 640, 512, 640}).summary.background_median, 2.4, 0.1);
+  EXPECT_NEAR(det.Detect(ImageView<std::uint16_t>{img16.data(), 640, 512, 640}).summary.background_median, 38.4, 1.6);
+}
+
 TEST(Detector, DotsSplitFromOneBlobAreNotReported) {
   // Two sector-sized blobs joined by something dimmer than half their maximum but above
   // threshold, as adjacent sectors of a 20-bit ring whose dot is hidden are (a rendered frame,

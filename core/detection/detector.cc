@@ -404,15 +404,37 @@ inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0
 // third of its time). The top 16 bits of the keys (sign, exponent, 7 bits of mantissa) are decided
 // over all keys, the rest only over the few keys that share them: 0.37 against 0.54 µs a call on
 // the ring profiles of the samples. Overwrites the range.
+// An unsigned key of a float in the same order: negative floats reversed, below the positive ones.
+inline std::uint32_t FloatKey(float f) {
+  std::uint32_t b;
+  std::memcpy(&b, &f, 4);
+  return (b >> 31) ? ~b : b | 0x80000000u;
+}
+inline float KeyFloat(std::uint32_t key) {
+  const std::uint32_t b = (key >> 31) ? key & 0x7fffffffu : ~key;
+  float f;
+  std::memcpy(&f, &b, 4);
+  return f;
+}
+
+// The median of 9 values by a network of 19 compare-exchanges (min and max, no branch): with
+// nth_element, whose comparisons mispredict, a 2448×2048 frame took about 6 % longer.
+inline float Median9(float* p) {
+  const auto sort2 = [p](int i, int j) {
+    const float lo = std::min(p[i], p[j]), hi = std::max(p[i], p[j]);
+    p[i] = lo, p[j] = hi;
+  };
+  sort2(1, 2), sort2(4, 5), sort2(7, 8), sort2(0, 1), sort2(3, 4), sort2(6, 7), sort2(1, 2);
+  sort2(4, 5), sort2(7, 8), sort2(0, 3), sort2(5, 8), sort2(4, 7), sort2(3, 6), sort2(1, 4);
+  sort2(2, 5), sort2(4, 7), sort2(4, 2), sort2(6, 4), sort2(4, 2);
+  return p[4];
+}
+
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
   const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
   std::uint32_t* key = reinterpret_cast<std::uint32_t*>(begin);
-  for (int i = 0; i < n; ++i) {
-    std::uint32_t b;
-    std::memcpy(&b, begin + i, 4);
-    key[i] = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
-  }
+  for (int i = 0; i < n; ++i) key[i] = FloatKey(begin[i]);
   const std::uint32_t hi = SelectKey(key, n, k, 16) >> 16;
   int m = 0, below = 0;
   for (int i = 0; i < n; ++i) {  // keys with other top bits are all below or all above rank k
@@ -421,11 +443,7 @@ float Percentile(float* begin, float* end, double q) {
     key[m] = v;
     m += (v >> 16) == hi;
   }
-  std::uint32_t ans = SelectKey(key, m, k - below);
-  ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
-  float out;
-  std::memcpy(&out, &ans, 4);
-  return out;
+  return KeyFloat(SelectKey(key, m, k - below));
 }
 
 // Around a measured blob: kAround points on its ellipse grown by `gap` px, (a + gap, b + gap) at
@@ -1103,11 +1121,12 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
     split += bright && dark;
   }
   if (split >= kMinSplit) return true;
-  // Were back in front, its whole ring would show a valid code: at its true phase every sector,
-  // 1 sample in from its edges, all bright or all dark. Evidence that it is not: some phase
-  // fits back's ring outside front's sticker, and at every such phase the samples inside front's
-  // sticker (front's pattern, checked above) break a sector or make the word no valid code. A
-  // third thing on back's visible ring breaks every phase outside too: no evidence.
+  // Were back in front, its whole ring would show a valid code (a listed one, given the field's
+  // codes): at its true phase every sector, 1 sample in from its edges, all bright or all dark.
+  // Evidence that it is not: some phase fits back's ring outside front's sticker, and at every
+  // such phase the samples inside front's sticker (front's pattern, checked above) break a sector
+  // or make the word no valid code. A third thing on back's visible ring breaks every phase
+  // outside too: no evidence.
   std::array<signed char, 3 * 8 * 20> level;  // +1 bright, −1 dark, 0 neither; ×2 inside front
   const double inside_rho = kRingOuter + EdgeMargin(front.t.b);
   for (int p = 0; p < 3; ++p)
@@ -1140,7 +1159,8 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
       if (seen_all == 1) word |= 1u << k;
     }
     if (!outside_ok) continue;
-    if (all_ok && (!known || IsValidCode(CodeFromWord(word, N), N))) return false;
+    const std::uint32_t code = CodeFromWord(word, N);
+    if (all_ok && (!known || (IsValidCode(code, N) && Listed(code)))) return false;
     fits_outside = true;
   }
   return fits_outside;
@@ -1253,18 +1273,18 @@ void Detector::Split(const ImageView<T>& image, const Component& c, std::size_t 
     for (auto o = cands_.begin() + first; o != cands_.end(); ++o) o->segment = o->segment || plain(*o);
 }
 
-// Background per grid cell: the median of a sparse sample (targets cover a small part of a
-// cell), then a 3x3 median over cells so that a cell filled by one large target still gets
-// the background around it. Noise σ: the smaller of two medians over cells, of the levels'
-// 1.4826·MAD and of 1.4826·median |h| / 2, h = p(x,y) − p(x+1,y) − p(x,y+1) + p(x+1,y+1) at the
-// same samples (σ_h = 2σ for white noise), in at most 256 cells spread over the frame: their
-// median needs no more, and h's second row costs memory traffic. Each errs high in its own way:
-// the MAD counts what covers a cell (a ring and an occluder over half of a one-cell frame made σ
-// up to 13 times the noise, and every test in units of σ as much weaker); h cancels flat areas
-// and slopes but not edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN:
-// rounding alone is 0.29 DN and a dim 8-bit frame's MAD is 0; with 0.5 DN occluders 2 DN under
-// the ground of a frame exposed at a fifth were not seen (docs/detection.md). Samples are
-// integers, so the medians are found bit by bit (SelectKey), without quickselect's branches.
+// Background per grid cell: the median of a sparse sample (targets cover a small part of a cell),
+// placed within its integer bin, then a 3x3 median over cells so that a cell filled by one large
+// target still gets the background around it. Noise σ: the smaller of two medians over cells, of
+// the levels' 1.4826·MAD and of 1.4826·median |h| / 2, h = p(x,y) − p(x+1,y) − p(x,y+1) +
+// p(x+1,y+1) at the same samples (σ_h = 2σ for white noise), in at most 256 cells spread over the
+// frame: their median needs no more, and h's second row costs memory traffic. Each errs high in its
+// own way: the MAD counts what covers a cell (a ring and an occluder over half of a one-cell frame
+// made σ up to 13 times the noise, and every test in units of σ as much weaker); h cancels flat
+// areas and slopes but not edges, and its integer median steps by 0.74 DN. The floor, 0.4 DN:
+// rounding alone is 0.29 DN and a dim 8-bit frame's MAD is 0; with 0.5 DN occluders 2 DN under the
+// ground of a frame exposed at a fifth were not seen (docs/detection.md). Samples are integers, so
+// the medians are found bit by bit (SelectKey), without quickselect's branches.
 template <typename T>
 void Detector::Background(const ImageView<T>& im) {
   const int cell = options_.cell_px;
@@ -1272,7 +1292,6 @@ void Detector::Background(const ImageView<T>& im) {
   grid_w_ = (im.width + cell - 1) / cell;
   grid_h_ = (im.height + cell - 1) / cell;
   grid_bg_.resize(grid_w_ * grid_h_);
-  grid_med_.resize(grid_w_ * grid_h_);
   noise_.resize(grid_w_ * grid_h_);
   cell_samples_.resize((cell / step + 1) * (cell / step + 1));
   int diff_step = 1;  // h in every diff_step-th cell in x and y, at most 256 cells
@@ -1288,8 +1307,13 @@ void Detector::Background(const ImageView<T>& im) {
         for (int x = gx * cell + step / 2; x < x1; x += step) v[n++] = im(x, y);
       if (n == 0) v[n++] = im(std::min(gx * cell, im.width - 1), std::min(gy * cell, im.height - 1));
       const int med = SelectKey(v, n, MedianRank(n));
+      // The median within its bin of width q, the samples' step, taken as spread evenly over it: an
+      // integer median is up to q/2 off, a whole σ in a dim frame (ground 2.4 DN, median 2).
+      int below = 0, at = 0, step_bits = 0;
+      for (int k = 0; k < n; ++k) below += v[k] < med, at += v[k] == med, step_bits |= v[k] ^ med;
+      const int q = step_bits ? step_bits & -step_bits : 1;
+      grid_bg_[gy * grid_w_ + gx] = med + q * ((0.5f * n - below) / at - 0.5f);
       for (int k = 0; k < n; ++k) v[k] = static_cast<T>(std::abs(v[k] - med));
-      grid_med_[gy * grid_w_ + gx] = static_cast<std::uint16_t>(med);
       noise_[gy * grid_w_ + gx] = 1.4826f * SelectKey(v, n, MedianRank(n));
       if (gx % diff_step || gy % diff_step) continue;
       // |h| beyond T's range is clamped: only their median is wanted.
@@ -1305,19 +1329,25 @@ void Detector::Background(const ImageView<T>& im) {
       if (n) noise_diff_.push_back(0.7413f * SelectKey(v, n, MedianRank(n)));
     }
   }
-  std::uint16_t* g = cell_samples_.data();
+  grid_cell_.assign(grid_bg_.begin(), grid_bg_.end());
   for (int gy = 0; gy < grid_h_; ++gy) {
     for (int gx = 0; gx < grid_w_; ++gx) {
+      float g[9];
       int n = 0;
       for (int j = std::max(0, gy - 1); j <= std::min(grid_h_ - 1, gy + 1); ++j)
-        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) g[n++] = grid_med_[j * grid_w_ + i];
-      grid_bg_[gy * grid_w_ + gx] = SelectKey(g, n, MedianRank(n));
+        for (int i = std::max(0, gx - 1); i <= std::min(grid_w_ - 1, gx + 1); ++i) g[n++] = grid_cell_[j * grid_w_ + i];
+      if (n == 9) {
+        grid_bg_[gy * grid_w_ + gx] = Median9(g);
+      } else {  // the frame's border cells
+        std::nth_element(g, g + MedianRank(n), g + n);
+        grid_bg_[gy * grid_w_ + gx] = g[MedianRank(n)];
+      }
     }
   }
-  for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_med_[i] = static_cast<std::uint16_t>(grid_bg_[i]);
-  const auto mid = grid_med_.begin() + MedianRank(grid_med_.size());
-  std::nth_element(grid_med_.begin(), mid, grid_med_.end());
-  result_.summary.background_median = *mid;
+  grid_key_.resize(grid_bg_.size());
+  for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_key_[i] = FloatKey(grid_bg_[i]);
+  const int cells = static_cast<int>(grid_key_.size());
+  result_.summary.background_median = KeyFloat(SelectKey(grid_key_.data(), cells, MedianRank(cells)));
   const float levels = Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5);
   const float diffs =
       noise_diff_.empty() ? levels : Percentile(noise_diff_.data(), noise_diff_.data() + noise_diff_.size(), 0.5);
