@@ -399,24 +399,6 @@ inline int Wrap(int j, int n) { return j < n ? j : j - n; }
 // Rank of the median as Percentile(·, 0.5) takes it.
 inline int MedianRank(std::size_t n) { return static_cast<int>(0.5 * (n - 1) + 0.5); }
 
-// The element of rank round(q·(n − 1)), exactly as nth_element finds it, selected on
-// order-preserving integer keys of the floats (nth_element's mispredictions cost ring reading a
-// third of its time). The top 16 bits of the keys (sign, exponent, 7 bits of mantissa) are decided
-// over all keys, the rest only over the few keys that share them: 0.37 against 0.54 µs a call on
-// the ring profiles of the samples. Overwrites the range.
-// An unsigned key of a float in the same order: negative floats reversed, below the positive ones.
-inline std::uint32_t FloatKey(float f) {
-  std::uint32_t b;
-  std::memcpy(&b, &f, 4);
-  return (b >> 31) ? ~b : b | 0x80000000u;
-}
-inline float KeyFloat(std::uint32_t key) {
-  const std::uint32_t b = (key >> 31) ? key & 0x7fffffffu : ~key;
-  float f;
-  std::memcpy(&f, &b, 4);
-  return f;
-}
-
 // The median of 9 values by a network of 19 compare-exchanges (min and max, no branch): with
 // nth_element, whose comparisons mispredict, a 2448×2048 frame took about 6 % longer.
 inline float Median9(float* p) {
@@ -430,11 +412,20 @@ inline float Median9(float* p) {
   return p[4];
 }
 
+// The element of rank round(q·(n − 1)), exactly as nth_element finds it, selected on
+// order-preserving integer keys of the floats (nth_element's mispredictions cost ring reading a
+// third of its time). The top 16 bits of the keys (sign, exponent, 7 bits of mantissa) are decided
+// over all keys, the rest only over the few keys that share them: 0.37 against 0.54 µs a call on
+// the ring profiles of the samples. Overwrites the range.
 float Percentile(float* begin, float* end, double q) {
   if (begin == end) return 0.f;
   const int n = static_cast<int>(end - begin), k = static_cast<int>(q * (n - 1) + 0.5);
   std::uint32_t* key = reinterpret_cast<std::uint32_t*>(begin);
-  for (int i = 0; i < n; ++i) key[i] = FloatKey(begin[i]);
+  for (int i = 0; i < n; ++i) {
+    std::uint32_t b;
+    std::memcpy(&b, begin + i, 4);
+    key[i] = (b >> 31) ? ~b : b | 0x80000000u;  // negative floats reversed, below the positive ones
+  }
   const std::uint32_t hi = SelectKey(key, n, k, 16) >> 16;
   int m = 0, below = 0;
   for (int i = 0; i < n; ++i) {  // keys with other top bits are all below or all above rank k
@@ -443,7 +434,11 @@ float Percentile(float* begin, float* end, double q) {
     key[m] = v;
     m += (v >> 16) == hi;
   }
-  return KeyFloat(SelectKey(key, m, k - below));
+  std::uint32_t ans = SelectKey(key, m, k - below);
+  ans = (ans >> 31) ? ans & 0x7fffffffu : ~ans;
+  float out;
+  std::memcpy(&out, &ans, 4);
+  return out;
 }
 
 // Around a measured blob: kAround points on its ellipse grown by `gap` px, (a + gap, b + gap) at
@@ -1344,10 +1339,8 @@ void Detector::Background(const ImageView<T>& im) {
       }
     }
   }
-  grid_key_.resize(grid_bg_.size());
-  for (std::size_t i = 0; i < grid_bg_.size(); ++i) grid_key_[i] = FloatKey(grid_bg_[i]);
-  const int cells = static_cast<int>(grid_key_.size());
-  result_.summary.background_median = KeyFloat(SelectKey(grid_key_.data(), cells, MedianRank(cells)));
+  grid_cell_.assign(grid_bg_.begin(), grid_bg_.end());
+  result_.summary.background_median = Percentile(grid_cell_.data(), grid_cell_.data() + grid_cell_.size(), 0.5);
   const float levels = Percentile(noise_.data(), noise_.data() + noise_.size(), 0.5);
   const float diffs =
       noise_diff_.empty() ? levels : Percentile(noise_diff_.data(), noise_diff_.data() + noise_diff_.size(), 0.5);

@@ -160,7 +160,6 @@ class Detector {
   // background grid
   int grid_w_ = 0, grid_h_ = 0;
   std::vector<float> grid_bg_, grid_cell_, samples_, noise_, noise_diff_;
-  std::vector<std::uint32_t> grid_key_;
   std::vector<std::uint16_t> cell_samples_;
   // segmentation
   std::vector<float> thr_row_f_;
