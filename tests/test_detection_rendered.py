@@ -142,6 +142,17 @@ def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot():
     assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
 
 
+def test_very_dim_frames_refuse_a_zero_sector_dark_on_two_profiles():
+    # At gain 0.1 the ground is 1 DN and the dark occluders 0 DN, within one sample's 4σ of it. An
+    # occluder's edge along 72888's 1725 left a sliver of two 1 sectors inside 2.25r, dark at 2.5r
+    # and 2.75r: read as 0s whose cores' means the sliver lifted over the occluder level, a wrong
+    # ID before session 18's test on the profiles' means (docs/detection.md, "In dim frames").
+    stats = evaluate_rendered([72888], occluders=12, glints=8, cable_ties=4, gain=0.1)
+    assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
+    assert stats.n_decoded == stats.n_coded, stats.unread
+    assert stats.n_occluded_coded > 0
+
+
 @pytest.mark.parametrize("item, says", [("nokey=1", "expected KEY=VALUE"), ("occluders=3", "what the rows vary"),
                                         ("peak=abc", "not a number"), ("peak=-1", "peak must be")])
 def test_bench_refuses_a_bad_render_option(item, says):

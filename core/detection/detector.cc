@@ -1849,8 +1849,19 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     // A 0 sector's mean under OccluderLevel, with the σ of a mean of its samples, is hidden too. In
     // a dim frame a dark occluder is 1-2 DN under the ground, within one sample's 4σ but not a
     // mean's (2537 at gain 0.2: three sectors at 0.6-0.8 DN over 12 samples on a ground of 2.0,
-    // 2 of 12 samples under 0.4).
-    if (!bit && core_sum < core * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(core))) return;
+    // 2 of 12 samples under 0.4). So are two of its profiles' means: an occluder's edge along the
+    // band leaves a sliver of a 1 sector inside it that lifts the core's mean (72888 at gain 0.1:
+    // 1.6 DN at 2.25r, 0 at 2.5r and 2.75r, on a ground of 1.0). Not one profile: its 4 samples
+    // are close and 8-bit, and at gain 0.15 noise took one 4σ under in 2 of 36336 rings.
+    if (!bit) {
+      if (core_sum < core * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(core))) return;
+      int dark_profiles = 0;
+      for (int p = 0; p < 3; ++p) {
+        const int n = cores.n[p][k];
+        dark_profiles += n && cores.sum[p][k] < n * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(n));
+      }
+      if (dark_profiles >= 2) return;
+    }
     if (core < kMinShown) unknown |= 1u << k;
     else if (bit) word |= 1u << k;
   }
