@@ -49,7 +49,9 @@ void* operator new(std::size_t n) {
   throw std::bad_alloc();
 }
 void* operator new[](std::size_t n) { return operator new(n); }
-void operator delete(void* p) noexcept {
+// Not inlined: GCC 12 would see its free() meet a pointer from operator new and warn
+// (-Wmismatched-new-delete), though this pair is malloc/free by construction.
+__attribute__((noinline)) void operator delete(void* p) noexcept {
   if (p) Track(p, -1);
   std::free(p);
 }
