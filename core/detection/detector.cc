@@ -698,9 +698,10 @@ Detector::Detector(const DetectionOptions& options) : options_(options) {
   }
 }
 
+// A valid code and, given the field's codes, one of them.
 bool Detector::Listed(std::uint32_t code) const {
   const auto& known = options_.known_codes;
-  return known.empty() || std::binary_search(known.begin(), known.end(), code);
+  return IsValidCode(code, options_.bits) && (known.empty() || std::binary_search(known.begin(), known.end(), code));
 }
 
 const DetectionResult& Detector::Detect(const ImageView<std::uint8_t>& image) { return Process(image); }
@@ -886,7 +887,7 @@ void Detector::DropDoubtfulCodes(const ImageView<T>& im) {
       int valid = 0;
       for (std::uint32_t s = unknown; valid < 2; s = (s - 1) & unknown) {
         const std::uint32_t w = CodeFromWord((c.word & ~unknown) | s, N);
-        if (IsValidCode(w, N) && Listed(w) && (!valid || w != code)) code = w, ++valid;
+        if (Listed(w) && (!valid || w != code)) code = w, ++valid;
         if (!s) break;
       }
       doubtful = valid != 1;
@@ -1154,8 +1155,7 @@ bool Detector::InFront(const ImageView<T>& im, const Candidate& front, const Can
       if (seen_all == 1) word |= 1u << k;
     }
     if (!outside_ok) continue;
-    const std::uint32_t code = CodeFromWord(word, N);
-    if (all_ok && (!known || (IsValidCode(code, N) && Listed(code)))) return false;
+    if (all_ok && (!known || Listed(CodeFromWord(word, N)))) return false;
     fits_outside = true;
   }
   return fits_outside;
@@ -1854,12 +1854,12 @@ void Detector::Decode(const ImageView<T>& im, Candidate* cand, const int* near, 
     // 1.6 DN at 2.25r, 0 at 2.5r and 2.75r, on a ground of 1.0). Not one profile: its 4 samples
     // are close and 8-bit, and at gain 0.15 noise took one 4σ under in 2 of 36336 rings.
     if (!bit) {
-      if (core_sum < core * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(core))) return;
+      const auto hidden_mean = [&](double sum, int n) {
+        return n && sum < n * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(n));
+      };
+      if (hidden_mean(core_sum, core)) return;
       int dark_profiles = 0;
-      for (int p = 0; p < 3; ++p) {
-        const int n = cores.n[p][k];
-        dark_profiles += n && cores.sum[p][k] < n * OccluderLevel(t.background, contrast, s.noise_sigma / std::sqrt(n));
-      }
+      for (int p = 0; p < 3; ++p) dark_profiles += hidden_mean(cores.sum[p][k], cores.n[p][k]);
       if (dark_profiles >= 2) return;
     }
     if (core < kMinShown) unknown |= 1u << k;
