@@ -132,12 +132,19 @@ def test_dim_frames_get_no_wrong_id():
     assert stats.n_occluded_coded > 0
 
 
-def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot():
-    # At gain 0.2 the ground is 2.4 DN and the occluders 0.5 DN. A dark occluder that cuts a coded
-    # target's dot leaves a piece of a 1 sector beside it, which is refused as next to an occluder
-    # only if its background is not taken as the integer median 2 DN: these two frames of row 2
-    # gave one false positive each before session 17 (docs/detection.md, "In dim frames").
-    stats = evaluate_rendered([2079, 2761], occluders=12, glints=8, cable_ties=4, gain=0.2)
+ROW_1, ROW_2 = dict(occluders=3, glints=4, cable_ties=2), dict(occluders=12, glints=8, cable_ties=4)
+
+
+@pytest.mark.parametrize("seeds, row, gain", [([2079, 2761], ROW_2, 0.2), ([1136], ROW_1, 0.2),
+                                              ([72026, 72628, 72877], ROW_2, 0.1)])
+def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot(seeds, row, gain):
+    # A dark occluder that cuts a coded target's dot leaves a piece of a 1 sector beside it, which
+    # is refused as next to an occluder. At gain 0.2 (ground 2.4 DN, occluders 0.5) 2079 and 2761
+    # gave a false positive each until session 17 placed the background within its integer bin; at
+    # gain 0.1 (ground 1 DN, occluders 0) 3σ under the ground is below 0, and these frames gave one
+    # each until session 19 took an eighth under half the ground for an occluder too (1136: the
+    # ground's slope; docs/detection.md, "In dim frames").
+    stats = evaluate_rendered(seeds, bits=14, gain=gain, **row)
     assert stats.false_positives == [], stats.false_positives
     assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
 

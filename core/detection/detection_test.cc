@@ -620,6 +620,29 @@ TEST(Detector, DotNextToAnOccluderIsRejected) {
   }
 }
 
+TEST(Detector, DotNextToAnOccluderIsRejectedInADimFrame) {
+  // A frame exposed at a tenth: a ground of 1 DN, the dot 20 DN above it, the bar 0. The noise σ
+  // is at its floor (0.4 DN), and 3σ under the ground is below 0: the occluder is seen as an
+  // eighth under half the ground (rendered frames at gain 0.1: pieces of a ring beside a dark
+  // occluder were reported as plain dots).
+  int kept_near = 0, kept_far = 0;
+  for (unsigned seed = 0; seed < 20; ++seed)
+    for (const double gap : {1.0, 6.0}) {
+      Scene s;
+      std::fill(s.img.begin(), s.img.end(), 1);
+      s.Target(160.4, 120.3, 4.0, 0, 14, 0, 20);
+      for (int y = 100; y < 140; ++y)
+        for (int x = static_cast<int>(164.4 + gap); x < 174 + gap; ++x) s.img[y * s.w + x] = 0;
+      s.Blur(0.8);
+      s.Noise(0.3, seed);
+      Detector det;
+      const DetectionResult& r = det.Detect(s.View());
+      (gap < 2 ? kept_near : kept_far) += static_cast<int>(r.targets.size());
+    }
+  EXPECT_EQ(kept_near, 0);
+  EXPECT_EQ(kept_far, 20);
+}
+
 TEST(Detector, BadInput) {
   DetectionOptions o;
   o.bits = 7;
