@@ -140,10 +140,11 @@ ROW_1, ROW_2 = dict(occluders=3, glints=4, cable_ties=2), dict(occluders=12, gli
 def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot(seeds, row, gain):
     # A dark occluder that cuts a coded target's dot leaves a piece of a 1 sector beside it, which
     # is refused as next to an occluder. At gain 0.2 (ground 2.4 DN, occluders 0.5) 2079 and 2761
-    # gave a false positive each until session 17 placed the background within its integer bin; at
-    # gain 0.1 (ground 1 DN, occluders 0) 3σ under the ground is below 0, and these frames gave one
-    # each until session 19 took an eighth under half the ground for an occluder too (1136: the
-    # ground's slope; docs/detection.md, "In dim frames").
+    # gave a false positive each until session 17 placed the background within its integer bin, and
+    # 1136, where the ground's slope left the occluder within 3σ, until session 19. At gain 0.1
+    # (ground 1 DN, occluders 0) 3σ under the ground is below 0: these frames gave one each until
+    # session 19 took an eighth under half the ground for an occluder too (docs/detection.md, "In
+    # dim frames").
     stats = evaluate_rendered(seeds, bits=14, gain=gain, **row)
     assert stats.false_positives == [], stats.false_positives
     assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
