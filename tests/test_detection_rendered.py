@@ -143,11 +143,21 @@ def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot(seeds, 
     # gave a false positive each until session 17 placed the background within its integer bin, and
     # 1136, where the ground's slope left the occluder within 3σ, until session 19. At gain 0.1
     # (ground 1 DN, occluders 0) 3σ under the ground is below 0: these frames gave one each until
-    # session 19 took an eighth under half the ground for an occluder too (docs/detection.md, "In
-    # dim frames").
+    # session 19 took an eighth under half the ground and 1.5σ under it for an occluder too
+    # (docs/detection.md, "In dim frames").
     stats = evaluate_rendered(seeds, bits=14, gain=gain, **row)
     assert stats.false_positives == [], stats.false_positives
     assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
+
+
+def test_black_background_loses_no_target_to_the_occluder_test():
+    # A short exposure on a black background (background 0: the ground is the read noise, 1.5 DN,
+    # cut at 0). By noise alone an eighth around a target is often under half that ground; the
+    # occluder test's half of the background alone lost 4-6 % of fully visible targets there
+    # (session 19, docs/detection.md "In dim frames"), so it must also be 1.5σ under it.
+    stats = evaluate_rendered(range(6), background=0.0, background_slope=(0.0, 0.0))
+    assert stats.n_lost == 0, stats.n_lost
+    assert stats.n_decoded == stats.n_coded, stats.unread
 
 
 def test_very_dim_frames_refuse_a_zero_sector_dark_on_two_profiles():

@@ -623,8 +623,8 @@ TEST(Detector, DotNextToAnOccluderIsRejected) {
 TEST(Detector, DotNextToAnOccluderIsRejectedInADimFrame) {
   // A frame exposed at a tenth: a ground of 1 DN, the dot 20 DN above it, the bar 0. The noise σ
   // is at its floor (0.4 DN), and 3σ under the ground is below 0: the occluder is seen as an
-  // eighth under half the ground (rendered frames at gain 0.1: pieces of a ring beside a dark
-  // occluder were reported as plain dots).
+  // eighth under half the ground and 1.5σ under it (rendered frames at gain 0.1: pieces of a ring
+  // beside a dark occluder were reported as plain dots).
   int kept_near = 0, kept_far = 0;
   for (unsigned seed = 0; seed < 20; ++seed)
     for (const double gap : {1.0, 6.0}) {
@@ -641,6 +641,25 @@ TEST(Detector, DotNextToAnOccluderIsRejectedInADimFrame) {
     }
   EXPECT_EQ(kept_near, 0);
   EXPECT_EQ(kept_far, 20);
+}
+
+TEST(Detector, DotOnABlackGroundIsKept) {
+  // A short exposure on a black background: the ground is 0–1 DN, its noise 1.5 DN cut at 0. An
+  // eighth around a dot is then often under half the ground by noise alone; it must also be 1.5σ
+  // under it to count as an occluder (half alone lost 4–6 % of the fully visible targets of
+  // rendered frames at background 0–1 DN).
+  int kept = 0, cases = 0;
+  for (const int ground : {0, 1})
+    for (unsigned seed = 0; seed < 40; ++seed, ++cases) {
+      Scene s;
+      std::fill(s.img.begin(), s.img.end(), ground);
+      s.Target(160.4, 120.3, 4.0, 0, 14, 0, 120);
+      s.Blur(0.8);
+      s.Noise(1.5, seed);
+      Detector det;
+      kept += static_cast<int>(det.Detect(s.View()).targets.size());
+    }
+  EXPECT_EQ(kept, cases);
 }
 
 TEST(Detector, BadInput) {

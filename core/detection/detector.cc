@@ -470,18 +470,19 @@ bool AroundPoints(const Target& t, double gap, int width, int height, double* x,
 // A target's image is a bright disk on a background at least as bright as the local one; an
 // opaque thing in front (not retro-reflective) is darker. An eighth of the ellipse grown by
 // `gap` px (beyond the reach of the blur) darker than the background by 3σ on average, or under
-// half of it, means the blob may be cut: a ring sector whose dot is hidden, a dot partly covered
-// (its centre is off). Rendered frames: the worst eighth of fully visible targets ≥ −1.6σ and
-// ≥ 0.8 of the background, of cut ring segments ≤ −3.8σ. Half decides where the background is
-// under 6σ: in a dim frame 3σ under a ground of 1 DN is below 0, and pieces of rings beside a dark
-// occluder (0.04–0.45 of the ground) were reported as dots.
+// half of it and 1.5σ under it, means the blob may be cut: a ring sector whose dot is hidden, a
+// dot partly covered (its centre is off). Rendered frames: the worst eighth of fully visible
+// targets ≥ −1.6σ and ≥ 0.8 of the background, of cut ring segments ≤ −3.8σ. The second decides
+// in dim frames only: 3σ under a ground of 1 DN (σ at its floor) is below 0, and pieces of rings
+// beside a dark occluder (0.04–0.45 of the ground) were reported as dots. Half alone is noise on a
+// black background (its ground 0–1 DN, the read noise cut at 0): it lost 4–6 % of the targets.
 template <typename T>
 bool NextToOccluder(const ImageView<T>& im, const Target& t, double gap, double sigma) {
   double x[kAround], y[kAround];
   if (!AroundPoints(t, gap, im.width, im.height, x, y)) return false;  // at the frame border: not known
   // Bilinear: the nearest pixels alone (4 per eighth, some shared) rejected a clean dot on a
   // cluster of noise (1 in 10⁵ fully visible targets).
-  const double level = std::max(t.background - 3 * sigma, 0.5 * t.background);
+  const double bg = t.background, level = std::max(bg - 3 * sigma, std::min(0.5 * bg, bg - 1.5 * sigma));
   float v[4];
   for (int j = 0; j < kAround; j += 4) {
     Sample4(im, x + j, y + j, v);
