@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 import photopose  # noqa: E402
-from detection_truth import evaluate_rendered, match  # noqa: E402
+from detection_truth import ROWS, evaluate_rendered, match  # noqa: E402
 from photopose.imageio import read_image  # noqa: E402
 from photopose.io import read_field  # noqa: E402
 
@@ -50,11 +50,6 @@ def samples_table() -> None:
                   f"{e.max():7.4f} {m.n_coded:>6} {m.n_decoded:>8} {len(m.wrong_ids):>6}")
 
 
-ROWS = [
-    ("none", {}),
-    ("3 occluders, 4 glints, 2 cable ties", dict(occluders=3, glints=4, cable_ties=2)),
-    ("12 occluders, 8 glints, 4 cable ties", dict(occluders=12, glints=8, cable_ties=4)),
-]
 ROW_OPTIONS = sorted({key for _, opts in ROWS for key in opts})  # what the rows vary
 
 

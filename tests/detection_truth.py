@@ -8,6 +8,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+# The benchmark's rows (bench/bench_detection.py): row k renders seeds S + 1000 k with these
+# overlays; the tests' frames are named by their row.
+ROW_1 = dict(occluders=3, glints=4, cable_ties=2)
+ROW_2 = dict(occluders=12, glints=8, cable_ties=4)
+ROWS = [("none", {}), ("3 occluders, 4 glints, 2 cable ties", ROW_1), ("12 occluders, 8 glints, 4 cable ties", ROW_2)]
+
+
 @dataclass
 class Match:
     errors: np.ndarray  # detected − true centre, px, one row per matched target

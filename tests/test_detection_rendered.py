@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 from conftest import ROOT
-from detection_truth import evaluate_rendered
+from detection_truth import ROW_1, ROW_2, evaluate_rendered
 
 render = pytest.importorskip("photopose_mocks.render", reason="renderer not available")
 
 
 def test_rendered_frames_zero_wrong_ids_and_centres():
-    stats = evaluate_rendered(range(4), occluders=3, glints=4, cable_ties=2)
+    stats = evaluate_rendered(range(4), **ROW_1)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     assert stats.unread == [], f"fully visible coded targets (r >= 4 px) without ID: {stats.unread}"
     assert stats.false_positives == [], f"detections that are no target: {stats.false_positives}"
@@ -34,7 +34,7 @@ def test_rendered_16_bit():
 @pytest.mark.parametrize("bits", [8, 10, 12, 16, 18, 20])
 def test_every_code_length(bits):
     # Fields whose rings have N sectors (SPEC §3: even, 8–20), read with bits=N; 14 is above.
-    stats = evaluate_rendered(range(2), bits=bits, occluders=3, glints=4, cable_ties=2)
+    stats = evaluate_rendered(range(2), bits=bits, **ROW_1)
     assert stats.wrong_ids == [] and stats.unread == [], (stats.wrong_ids, stats.unread)
     assert stats.false_positives == [] and stats.rms_px < 0.015
     assert stats.n_coded > (10 if bits == 8 else 50)
@@ -44,9 +44,9 @@ def test_short_sectors_are_not_reported_as_dots():
     # 20-sector rings of the benchmark's N = 20 rows whose single sectors were once reported as
     # plain dots: 21051's beside 392927, split from the arcs around the dot after it was read;
     # 22031's beside 179195, which found "a ring" around it (the others) and cost 179195 its ID.
-    stats = evaluate_rendered([21051], bits=20, occluders=3, glints=4, cable_ties=2)
+    stats = evaluate_rendered([21051], bits=20, **ROW_1)
     assert stats.false_positives == [] and stats.wrong_ids == [], (stats.false_positives, stats.wrong_ids)
-    stats = evaluate_rendered([22031], bits=20, occluders=12, glints=8, cable_ties=4)
+    stats = evaluate_rendered([22031], bits=20, **ROW_2)
     assert stats.false_positives == [] and stats.unread == [] and stats.wrong_ids == [], (stats.false_positives, stats.unread)
 
 
@@ -63,7 +63,7 @@ def test_a_lone_ring_sector_is_not_reported_as_a_dot():
     # 22418, 22076) or merged with a cable tie (22943), so the ring was never read, and sectors
     # of it passed as plain dots: five of them.
     for bits, seeds in ((20, [22076, 22105, 22943]), (18, [22418])):
-        stats = evaluate_rendered(seeds, bits=bits, occluders=12, glints=8, cable_ties=4)
+        stats = evaluate_rendered(seeds, bits=bits, **ROW_2)
         assert stats.false_positives == [] and stats.wrong_ids == [], (bits, stats.false_positives, stats.wrong_ids)
 
 
@@ -71,9 +71,9 @@ def test_a_plain_dot_in_the_ring_band_is_not_read_as_a_sector():
     # Frames of the N = 18 benchmark rows that gave wrong IDs: a raised plain target's dot in the
     # ring's band read as a 1 sector, its dark ground hiding 1 sectors beside it, and the word still
     # valid (22118: 15183 read as 23375; 41056: 15343 read as 14703).
-    stats = evaluate_rendered([22118], bits=18, occluders=12, glints=8, cable_ties=4)
+    stats = evaluate_rendered([22118], bits=18, **ROW_2)
     assert stats.wrong_ids == [], stats.wrong_ids
-    stats = evaluate_rendered([41056], bits=18, occluders=3, glints=4, cable_ties=2)
+    stats = evaluate_rendered([41056], bits=18, **ROW_1)
     assert stats.wrong_ids == [], stats.wrong_ids
 
 
@@ -88,7 +88,7 @@ def test_a_plain_dot_raised_at_the_ring_edge_is_not_taken_for_a_ring_behind():
 def test_a_cable_tie_along_the_ring_band_gets_no_wrong_id():
     # 22927 of the N = 18 rows: a cable tie tangent to 29481's ring, inside the band, made two 0
     # sectors 1 (read 29487); it is bright beyond the ring only past the 1 sectors it lies over.
-    stats = evaluate_rendered([22927], bits=18, occluders=12, glints=8, cable_ties=4)
+    stats = evaluate_rendered([22927], bits=18, **ROW_2)
     assert stats.wrong_ids == [], stats.wrong_ids
 
 
@@ -105,7 +105,7 @@ def test_grey_occluders_get_no_wrong_id(level, seeds):
     # these frames of row 2 gave wrong IDs at that level before session 12's tests in front of the
     # 0 sectors and on each profile's edges, and 2001 and 2074 (chords across the band only)
     # before session 13's on the 0 sectors' cores (docs/detection.md, "Occluders of any grey").
-    stats = evaluate_rendered(seeds, occluders=12, glints=8, cable_ties=4, occluder_level=level, background_slope=(0.0, 0.0))
+    stats = evaluate_rendered(seeds, **ROW_2, occluder_level=level, background_slope=(0.0, 0.0))
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     assert stats.n_occluded_coded > 0
 
@@ -115,7 +115,7 @@ def test_lit_occluders_leave_no_piece_of_a_ring_as_a_dot():
     # ring; split at half maximum the cut dot is no ellipse and a piece of a 1 sector passed for a
     # plain dot: these five frames of row 2 at that level (every false positive of its 1000 frames)
     # before session 16 (docs/detection.md, "Occluders of any grey").
-    stats = evaluate_rendered([2045, 2079, 2195, 2627, 2695], occluders=12, glints=8, cable_ties=4, occluder_level=0.12,
+    stats = evaluate_rendered([2045, 2079, 2195, 2627, 2695], **ROW_2, occluder_level=0.12,
                               background_slope=(0.0, 0.0))
     assert stats.false_positives == [], stats.false_positives
     assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
@@ -126,13 +126,10 @@ def test_dim_frames_get_no_wrong_id():
     # noise σ at the floor of 0.5 DN they were within 4σ of it, and these frames of row 2 gave
     # wrong IDs before session 15's floor of 0.4 DN; 2537 (sectors 1.2-1.4 DN under the ground)
     # before the test on a 0 sector's mean (docs/detection.md, "In dim frames").
-    stats = evaluate_rendered([62022, 62050, 62051, 62056, 2537], occluders=12, glints=8, cable_ties=4, gain=0.2)
+    stats = evaluate_rendered([62022, 62050, 62051, 62056, 2537], **ROW_2, gain=0.2)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     assert stats.n_decoded == stats.n_coded, stats.unread
     assert stats.n_occluded_coded > 0
-
-
-ROW_1, ROW_2 = dict(occluders=3, glints=4, cable_ties=2), dict(occluders=12, glints=8, cable_ties=4)
 
 
 @pytest.mark.parametrize("seeds, row, gain", [([2079, 2761], ROW_2, 0.2), ([1136], ROW_1, 0.2),
@@ -165,7 +162,7 @@ def test_very_dim_frames_refuse_a_zero_sector_dark_on_two_profiles():
     # occluder's edge along 72888's 1725 left a sliver of two 1 sectors inside 2.25r, dark at 2.5r
     # and 2.75r: read as 0s whose cores' means the sliver lifted over the occluder level, a wrong
     # ID before session 18's test on the profiles' means (docs/detection.md, "In dim frames").
-    stats = evaluate_rendered([72888], occluders=12, glints=8, cable_ties=4, gain=0.1)
+    stats = evaluate_rendered([72888], **ROW_2, gain=0.1)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
     assert stats.n_decoded == stats.n_coded, stats.unread
     assert stats.n_occluded_coded > 0
@@ -185,7 +182,7 @@ def test_rings_hidden_by_a_raised_target_or_crossed_by_a_cable_tie_get_no_wrong_
     # hiding two 1 sectors of the ring behind it; 1369, a cable tie across two 0 sectors.
     stats = evaluate_rendered([752, 923])
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
-    stats = evaluate_rendered([1369], occluders=3, glints=4, cable_ties=2)
+    stats = evaluate_rendered([1369], **ROW_1)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
 
 
@@ -198,7 +195,7 @@ def test_rings_read_despite_noise_and_neighbours_and_refused_when_hidden():
     # sectors beside a bright sliver; 10680 (a fresh seed), a plain target raised over a ring.
     stats = evaluate_rendered([109, 16, 301, 251, 5, 336, 10680])
     assert stats.unread == [] and stats.wrong_ids == [], (stats.unread, stats.wrong_ids)
-    stats = evaluate_rendered([2089, 2571], occluders=12, glints=8, cable_ties=4)
+    stats = evaluate_rendered([2089, 2571], **ROW_2)
     assert stats.wrong_ids == [], f"wrong IDs: {stats.wrong_ids}"
 
 
@@ -228,9 +225,9 @@ def test_with_the_field_codes_a_neighbour_in_front_must_show_a_listed_code():
     # that sticker, and 1013's ring read through 581's, as if 1013 were in front, is a valid code
     # (1277): open, 581 is unread, and so it was with the field's codes, two of which fit its
     # known bits. 1277 is not listed, so with the field's codes 1013 cannot be in front (session 17).
-    stats = evaluate_rendered([2361], occluders=12, glints=8, cable_ties=4)
+    stats = evaluate_rendered([2361], **ROW_2)
     assert (2361, 581) in stats.unread and stats.wrong_ids == []
-    stats = evaluate_rendered([2361], occluders=12, glints=8, cable_ties=4, field_codes=True)
+    stats = evaluate_rendered([2361], **ROW_2, field_codes=True)
     assert stats.unread == [] and stats.wrong_ids == [], (stats.unread, stats.wrong_ids)
 
 
