@@ -11,6 +11,16 @@ from photopose_mocks import render, scenes
 from test_resection import assert_honest
 
 
+def assert_used_at_their_images(r, cam, scene, frame):
+    """Every used target, plain ones included, was matched to the detection of that target: the
+    measured centre (projection + residual) lies at the target's true image."""
+    truth = {int(i): xy for i, xy in zip(frame.ids, frame.xy)}
+    projected = cam.project(r.pose.inverse().apply(scene.field().xyz))
+    index = {int(i): k for k, i in enumerate(scene.ids)}
+    for tid, res in zip(r.used_ids, r.residuals_px):
+        assert tid in truth and np.linalg.norm(projected[index[tid]] + res - truth[tid]) < 0.5, tid
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_rendered_frames(seed):
     scene = scenes.planar_field(seed)
@@ -23,10 +33,30 @@ def test_rendered_frames(seed):
     assert r.ok, r.reason
     assert assert_honest(r, W_from_P)
     assert r.rms_px < 0.1 and r.n_points >= 30 and r.summary.n_plain_matches > 0
-    # Every used target, plain ones included, was matched to the detection of that target:
-    # the measured centre (projection + residual) lies at the target's true image.
-    truth = {int(i): xy for i, xy in zip(frame.ids, frame.xy)}
-    projected = cam.project(r.pose.inverse().apply(scene.field().xyz))
-    index = {int(i): k for k, i in enumerate(scene.ids)}
-    for tid, res in zip(r.used_ids, r.residuals_px):
-        assert np.linalg.norm(projected[index[tid]] + res - truth[tid]) < 0.5, tid
+    assert_used_at_their_images(r, cam, scene, frame)
+
+
+@pytest.mark.parametrize("seed, field_codes", [(2320, False), (2386, False), (2386, True), (2594, True)])
+def test_wrong_ids_of_a_black_ground_do_not_reach_the_pose(seed, field_codes):
+    # On a black ground (background 0) a dark occluder is no darker than the targets' own dark,
+    # and one that hides two 1 sectors of a ring with its edges in 0 sectors leaves the image of
+    # another valid code (docs/detection.md, "On a black ground"). In these frames of the bench's
+    # row 2 rendered so, the detector reports one: 2320's 3579 as 507; 2386's 1771 as 221 and
+    # 2594's 1723 as 187, with the field's codes too, as those are codes of targets in view (an
+    # ID detected twice is not used). Resection must keep the pose right and use no point under
+    # a wrong ID.
+    from detection_truth import ROW_2
+
+    scene = scenes.sample_like_field(seed=seed, bits=14, n_coded=50, n_plain=70)
+    cam_d = scenes.sample_camera()
+    cam = photopose.Camera.from_dict(cam_d)
+    rng = np.random.default_rng(seed)
+    W_from_P = scenes.random_view(rng, scene)
+    frame = render.render_frame(cam_d, W_from_P, scene, seed=seed, blur_sigma_px=float(rng.uniform(0.6, 0.9)),
+                                background=0.0, background_slope=(0.0, 0.0), **ROW_2)
+    known = [int(i) for i in scene.ids[scene.coded]] if field_codes else None
+    det = photopose.detect(frame.image, known_codes=known)
+    r = photopose.resect(det, cam, scene.field())
+    assert r.ok, r.reason
+    assert assert_honest(r, W_from_P)
+    assert_used_at_their_images(r, cam, scene, frame)
