@@ -137,6 +137,8 @@ PHOTOPOSE_BINDING(detection, 20) {
       .def_readonly("coded", &DetectionSummary::coded)
       .def_readonly("noise_sigma", &DetectionSummary::noise_sigma)
       .def_readonly("background_median", &DetectionSummary::background_median)
+      .def_readonly("occluder_level_dn", &DetectionSummary::occluder_level_dn,
+                    "DN: a read 0 sector darker than this is taken as hidden (median background and ring); NaN if no ring was read")
       .def("__repr__", [](const DetectionSummary& s) {
         return py::str("DetectionSummary(targets={}, coded={}, components={}, rejected_size={}, rejected_edge={}, "
                        "rejected_shape={}, rejected_context={}, ring_segments={}, rings_unread={}, noise_sigma={:.2f})")

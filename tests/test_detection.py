@@ -168,8 +168,9 @@ def test_cli_json_and_overlay(samples, tmp_path):
 
     ov = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
     assert ov.shape == (2048, 2448, 3)
+    assert data["warnings"] == [] and data["occluder_level_dn"] > data["noise_dn"] > 0 and data["background_dn"] > 8
     r = run_cli("detect", samples / "sample0.png")
-    assert r.returncode == 0 and "coded" in r.stdout
+    assert r.returncode == 0 and "coded" in r.stdout and "warning" not in r.stdout
 
 
 def test_cli_bad_input(tmp_path):
@@ -198,3 +199,26 @@ def test_cli_with_a_field(samples):
     data = json.loads(r.stdout)
     assert data["n_coded"] == 43 and data["n_unlisted"] == 0 and data["field"] == str(samples / "field.csv")
     assert {459, 1303} <= {t["id"] for t in data["targets"]}
+
+
+def test_cli_warns_of_a_ground_too_dark_to_show_occluders(tmp_path):
+    # A frame of the bench's row 2 on a black ground (docs/detection.md, "On a black or dim
+    # ground"): a dark occluder is no darker than the targets' dark, and the command says so.
+    render = pytest.importorskip("photopose_mocks.render", reason="renderer not available")
+    from photopose_mocks import scenes
+
+    from detection_truth import ROW_2
+
+    seed = 2320
+    rng = np.random.default_rng(seed)
+    scene = scenes.sample_like_field(seed=seed, bits=14, n_coded=50, n_plain=70)
+    frame = render.render_frame(scenes.sample_camera(), scenes.random_view(rng, scene), scene, seed=seed,
+                                blur_sigma_px=float(rng.uniform(0.6, 0.9)), background=0.0, background_slope=(0.0, 0.0), **ROW_2)
+    write_image(tmp_path / "black.png", frame.image)
+    r = run_cli("detect", tmp_path / "black.png", "--json")
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["n_coded"] > 30 and data["occluder_level_dn"] < 0 and data["background_dn"] < 1
+    assert len(data["warnings"]) == 1 and "black level" in data["warnings"][0] and "--field" in data["warnings"][0]
+    r = run_cli("detect", tmp_path / "black.png")
+    assert r.returncode == 0 and "warning: background" in r.stdout

@@ -662,6 +662,27 @@ TEST(Detector, DotOnABlackGroundIsKept) {
   EXPECT_EQ(kept, cases);
 }
 
+TEST(Detector, FramesOccluderLevel) {
+  // The level a read 0 sector's mean must be under to count as hidden: here 3 % of the ring's
+  // contrast under the ground, and so under 0 DN on a black ground, where a dark occluder cannot
+  // be seen. NaN where no ring was read.
+  for (const int ground : {12, 0}) {
+    Scene s;
+    std::fill(s.img.begin(), s.img.end(), ground);
+    s.Target(160.4, 120.3, 7.0, ValidCodes(14)[40], 14, 0.2);
+    s.Blur(0.8);
+    s.Noise(1.5, 1);
+    Detector det;
+    const DetectionResult& r = det.Detect(s.View());
+    ASSERT_EQ(r.summary.coded, 1) << ground;
+    EXPECT_NEAR(r.summary.occluder_level_dn, ground - 0.03 * 200, 1.0) << ground;
+  }
+  Scene plain;
+  plain.Target(160.4, 120.3, 7.0, 0, 14, 0);
+  Detector det;
+  EXPECT_TRUE(std::isnan(det.Detect(plain.View()).summary.occluder_level_dn));
+}
+
 TEST(Detector, BadInput) {
   DetectionOptions o;
   o.bits = 7;

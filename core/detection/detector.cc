@@ -795,6 +795,15 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   DropRingSegments();
   ReadPastNeighbours(image);
   DropDoubtfulCodes(image);
+  ring_contrasts_.clear();
+  for (const Candidate& c : cands_)
+    if (c.read) ring_contrasts_.push_back(static_cast<float>(c.ring_contrast));
+  // As Decode tests a 0 sector's mean: σ of a mean of its 3 profiles' 4 core samples.
+  s.occluder_level_dn =
+      ring_contrasts_.empty()
+          ? std::numeric_limits<double>::quiet_NaN()
+          : OccluderLevel(s.background_median, Percentile(ring_contrasts_.data(), ring_contrasts_.data() + ring_contrasts_.size(), 0.5),
+                          s.noise_sigma / std::sqrt(12.0));
   for (Candidate& c : cands_) {
     s.rings_unread += c.t.coded && options_.decode && c.t.id < 0;
     // Something bright in the window (a neighbour's ring reaching in, a cable tie) pulls the

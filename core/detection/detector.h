@@ -73,6 +73,10 @@ struct DetectionSummary {
   int coded = 0;             // targets with an ID
   double noise_sigma = 0;    // DN
   double background_median = 0;  // DN
+  // A read 0 sector whose mean is under this is taken as hidden by an occluder, at the median
+  // background and the median contrast of the rings read; NaN if none was. At or under 0 a dark
+  // occluder cannot be seen (docs/detection.md, "On a black or dim ground").
+  double occluder_level_dn = 0;
 };
 
 struct DetectionResult {
@@ -180,6 +184,7 @@ class Detector {
   bool shape_rejected_ = false;
   std::vector<double> edge_x_, edge_y_;
   std::vector<float> ring_;
+  std::vector<float> ring_contrasts_;  // of Process: the rings read, for occluder_level_dn
   std::vector<std::uint8_t> ring_mask_;  // of Decode: samples a neighbour's pattern may cover
   std::vector<int> near_;  // of ReadPastNeighbours and ShownBit: the candidates near one
   std::vector<double> cos_, sin_;  // ring sample directions

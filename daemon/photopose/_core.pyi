@@ -63,6 +63,7 @@ class DetectionSummary:
     coded: int
     noise_sigma: float
     background_median: float
+    occluder_level_dn: float
 
 class Detections:
     """Targets of one frame; row i of every array is target i."""

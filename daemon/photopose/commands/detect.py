@@ -72,6 +72,19 @@ def field_codes(path: str, bits: int) -> list[int]:
     return codes
 
 
+def ground_warnings(summary, field_given: bool) -> list[str]:
+    """What the frame's exposure keeps the detector from seeing: on a black or dim ground a dark
+    occluder is no darker than the targets' own dark (docs/detection.md, "On a black or dim
+    ground")."""
+    level, sigma = summary.occluder_level_dn, summary.noise_sigma
+    if not (math.isfinite(level) and level < sigma):
+        return []
+    return [f"background {summary.background_median:.1f} DN: an occluder over a ring is seen only where darker than "
+            f"{level:.1f} DN, which is not clear of black (noise {sigma:.2f} DN), so a ring that a dark occluder partly "
+            f"hides may be read as another valid code; raise the camera's black level (to about 0.03 of full scale)"
+            + ("" if field_given else " or give --field")]
+
+
 def run(args) -> int:
     from photopose import detect
     from photopose.cli import emit
@@ -87,7 +100,10 @@ def run(args) -> int:
         write_image(args.overlay, overlay(image, det))
     targets = targets_json(det)
     s = det.summary
-    data = {"image": args.image, "bits": args.bits, "targets": targets, "n_targets": len(targets), "n_coded": s.coded}
+    warnings = ground_warnings(s, bool(args.field))
+    level = s.occluder_level_dn if math.isfinite(s.occluder_level_dn) else None
+    data = {"image": args.image, "bits": args.bits, "targets": targets, "n_targets": len(targets), "n_coded": s.coded,
+            "background_dn": s.background_median, "noise_dn": s.noise_sigma, "occluder_level_dn": level, "warnings": warnings}
     if args.field:
         data |= {"field": args.field, "n_unlisted": s.codes_unlisted}
     unlisted = f", {s.codes_unlisted} rings read as codes not in {args.field}" if args.field else ""
@@ -101,6 +117,7 @@ def run(args) -> int:
         f"{t['angle_deg']:7.1f} {t['area']:7.0f} {t['peak']:7.0f}"
         for t in targets
     ]
+    lines += [f"  warning: {w}" for w in warnings]
     if args.overlay:
         lines.append(f"  overlay written to {args.overlay}")
     emit(args, data, "\n".join(lines))
