@@ -137,6 +137,8 @@ PHOTOPOSE_BINDING(detection, 20) {
       .def_readonly("coded", &DetectionSummary::coded)
       .def_readonly("noise_sigma", &DetectionSummary::noise_sigma)
       .def_readonly("background_median", &DetectionSummary::background_median)
+      .def_readonly("sticker_ground_dn", &DetectionSummary::sticker_ground_dn,
+                    "DN: the targets' own ground where their stickers are clearly darker than the background; NaN where not")
       .def_readonly("occluder_level_dn", &DetectionSummary::occluder_level_dn,
                     "DN: a read 0 sector darker than this is taken as hidden (median background and ring); NaN if no ring was read")
       .def("__repr__", [](const DetectionSummary& s) {

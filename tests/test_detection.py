@@ -169,6 +169,7 @@ def test_cli_json_and_overlay(samples, tmp_path):
     ov = cv2.imread(str(out), cv2.IMREAD_UNCHANGED)
     assert ov.shape == (2048, 2448, 3)
     assert data["warnings"] == [] and data["occluder_level_dn"] > data["noise_dn"] > 0 and data["background_dn"] > 8
+    assert data["sticker_ground_dn"] is None  # the samples' stickers are as bright as the background
     r = run_cli("detect", samples / "sample0.png")
     assert r.returncode == 0 and "coded" in r.stdout and "warning" not in r.stdout
 
@@ -221,4 +222,4 @@ def test_cli_warns_of_a_ground_too_dark_to_show_occluders(tmp_path):
     assert data["n_coded"] > 30 and data["occluder_level_dn"] < 0 and data["background_dn"] < 1
     assert len(data["warnings"]) == 1 and "black level" in data["warnings"][0] and "--field" in data["warnings"][0]
     r = run_cli("detect", tmp_path / "black.png")
-    assert r.returncode == 0 and "warning: background" in r.stdout
+    assert r.returncode == 0 and "warning: targets' ground" in r.stdout

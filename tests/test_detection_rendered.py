@@ -147,6 +147,18 @@ def test_dim_frames_leave_no_piece_of_a_ring_beside_an_occluder_as_a_dot(seeds, 
     assert stats.wrong_ids == [] and stats.n_decoded == stats.n_coded, (stats.wrong_ids, stats.unread)
 
 
+@pytest.mark.parametrize("surface, seeds, row", [(0.03, range(3), {}), (0.1, [2000, 2001], ROW_2)])
+def test_targets_on_a_part_lighter_than_their_stickers_are_found_and_read(surface, seeds, row):
+    # Black stickers on a lighter part (`surface` over them): against the part's level each
+    # sticker passed for an occluder beside its dot and over its 0 sectors, and from 5 DN over
+    # the stickers every target was lost (session 19; docs/detection.md, "Stickers darker than
+    # the part"). The stickers' own ground now caps the background.
+    stats = evaluate_rendered(seeds, surface=surface, **row)
+    assert stats.n_lost == 0 and stats.n_decoded == stats.n_coded, (stats.n_lost, stats.unread)
+    assert stats.wrong_ids == [] and stats.false_positives == [], (stats.wrong_ids, stats.false_positives)
+    assert stats.rms_px < 0.015
+
+
 def test_black_background_loses_no_target_to_the_occluder_test():
     # A short exposure on a black background (background 0: the ground is the read noise, 1.5 DN,
     # cut at 0). By noise alone an eighth around a target is often under half that ground; the

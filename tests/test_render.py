@@ -169,6 +169,23 @@ def test_occluders_hide_targets():
     assert 5 <= sum(x["occluded"] for x in rr.truth["targets"]) <= 10
 
 
+def test_stickers_hide_the_surface():
+    # `surface`: the part around the targets, lit and shaded like them; a target's sticker hides
+    # it, so the annulus of a coded target stays at the background while the part beyond is lighter.
+    scene = scenes.sample_like_field(2)
+    pose = scenes.look_at([500, 500, 1100], [500, 500, 0])
+    plain = render_frame(CAM, pose, scene, noise=False, background_slope=(0.0, 0.0))
+    lit = render_frame(CAM, pose, scene, noise=False, background_slope=(0.0, 0.0), surface=0.1)
+    t = next(x for x in lit.truth["targets"] if x["coded"] and x["fully_visible"])
+    R = t["radius_px"]
+    annulus = int(round(t["y"])), int(round(t["x"] + 1.5 * R))
+    assert lit.image[annulus] == plain.image[annulus]
+    # Most of the frame is the part: its median is the background plus the shaded surface.
+    assert np.median(plain.image) == 12 and 12 + 0.1 * 255 * 0.6 <= np.median(lit.image) <= 12 + 0.1 * 255 + 1
+    with pytest.raises(ValueError, match="surface must be"):
+        make_options(surface=-0.1)
+
+
 def test_glints_and_cable_ties_are_flagged_when_they_touch():
     scene = scenes.sample_like_field(2)
     pose = scenes.look_at([500, 500, 1100], [500, 500, 0])

@@ -103,11 +103,11 @@ struct Scene {
     std::uint8_t& v = img[y * w + x];
     v = static_cast<std::uint8_t>(std::lround(v + cov * (level - v)));
   }
-  // The background over a disk: a raised target's dark ground, hiding what lies behind it.
-  void Cover(double cx, double cy, double radius) {
+  // A disk at `level`: a raised target's dark ground, hiding what lies behind it.
+  void Cover(double cx, double cy, double radius, double level = kBackground) {
     for (int y = int(cy - radius) - 1; y <= int(cy + radius) + 1; ++y)
       for (int x = int(cx - radius) - 1; x <= int(cx + radius) + 1; ++x)
-        Put(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) { return std::hypot(dx, dy) <= radius; }), kBackground);
+        Put(x, y, Coverage(x, y, cx, cy, [&](double dx, double dy) { return std::hypot(dx, dy) <= radius; }), level);
   }
   // An occluder at `level`: a bar from distance e to e + width from (cx, cy) in the direction
   // `angle` (rad, counter-clockwise on screen from +x), half_length to each side.
@@ -681,6 +681,31 @@ TEST(Detector, FramesOccluderLevel) {
   plain.Target(160.4, 120.3, 7.0, 0, 14, 0);
   Detector det;
   EXPECT_TRUE(std::isnan(det.Detect(plain.View()).summary.occluder_level_dn));
+}
+
+TEST(Detector, TargetsOnALighterPartAreFoundAndRead) {
+  // Black stickers (12 DN) on a part 18 DN lighter: against the part's level every sticker
+  // would be an occluder beside its dot and over its 0 sectors. 4 coded and 4 plain targets.
+  for (unsigned seed = 0; seed < 4; ++seed) {
+    Scene s;
+    std::fill(s.img.begin(), s.img.end(), 30);
+    const std::vector<std::uint32_t> codes = ValidCodes(14);
+    for (int k = 0; k < 8; ++k) {
+      const double cx = 40.3 + 80 * (k % 4), cy = 60.6 + 120 * (k / 4), r = 5.0 + 0.3 * k;
+      const bool coded = k % 2 == 0;
+      s.Cover(cx, cy, (coded ? 3 : 2) * r, 12);
+      s.Target(cx, cy, r, coded ? codes[40 * k + seed] : 0, 14, 0.3 * k);
+    }
+    s.Blur(0.8);
+    s.Noise(1.5, seed);
+    Detector det;
+    const DetectionResult& r = det.Detect(s.View());
+    EXPECT_EQ(r.targets.size(), 8u) << seed;
+    EXPECT_EQ(r.summary.coded, 4) << seed;
+    for (const Target& t : r.targets)
+      if (t.id >= 0) EXPECT_TRUE(std::find(codes.begin(), codes.end(), t.id) != codes.end());
+    EXPECT_NEAR(r.summary.sticker_ground_dn, 12, 1.5) << seed;
+  }
 }
 
 TEST(Detector, BadInput) {

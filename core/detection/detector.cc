@@ -756,6 +756,7 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
 
   Background(image);
   Segment(image);
+  StickerGround(image);
 
   // Compact components first, then the deferred ones, each largest first: a dot with a code
   // ring claims the components after it inside its ring zone before they are measured, so ring
@@ -799,10 +800,11 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
   for (const Candidate& c : cands_)
     if (c.read) ring_contrasts_.push_back(static_cast<float>(c.ring_contrast));
   // As Decode tests a 0 sector's mean: σ of a mean of its 3 profiles' 4 core samples.
+  const double ground = std::isnan(sticker_ground_) ? s.background_median : sticker_ground_;
   s.occluder_level_dn =
       ring_contrasts_.empty()
           ? std::numeric_limits<double>::quiet_NaN()
-          : OccluderLevel(s.background_median, Percentile(ring_contrasts_.data(), ring_contrasts_.data() + ring_contrasts_.size(), 0.5),
+          : OccluderLevel(ground, Percentile(ring_contrasts_.data(), ring_contrasts_.data() + ring_contrasts_.size(), 0.5),
                           s.noise_sigma / std::sqrt(12.0));
   for (Candidate& c : cands_) {
     s.rings_unread += c.t.coded && options_.decode && c.t.id < 0;
@@ -1526,6 +1528,64 @@ void Detector::Segment(const ImageView<T>& im) {
   result_.summary.components = static_cast<int>(comps_.size());
 }
 
+// A black sticker on a lighter part is darker than the surface around it, which the background
+// grid measures; against that background every sticker would pass for an occluder beside its dot
+// (NextToOccluder) and over its 0 sectors (Decode), and no target would be found. A component's
+// surround is sampled on a circle of 1.4 times its radius at threshold (16 pixels: inside a plain
+// target's sticker, which reaches 2r, and in a coded one's annulus): the mean of the middle 8,
+// if the circle is dark all round (its 13th within 3σ of that; not for ring sectors, whose
+// circles cross their neighbours).
+template <typename T>
+double Detector::Surround(const ImageView<T>& im, const Component& c) const {
+  static const std::array<double, 32> kDir = [] {
+    std::array<double, 32> d{};
+    for (int k = 0; k < 16; ++k) d[k] = std::cos(k * kPi / 8), d[16 + k] = std::sin(k * kPi / 8);
+    return d;
+  }();
+  const double n = static_cast<double>(c.area), cx = c.sum_x / n, cy = c.sum_y / n, rho = 1.4 * std::sqrt(n / kPi);
+  if (cx - rho < 0 || cy - rho < 0 || cx + rho > im.width - 1 || cy + rho > im.height - 1)
+    return std::numeric_limits<double>::quiet_NaN();
+  float v[16];
+  for (int k = 0; k < 16; ++k)
+    v[k] = im(static_cast<int>(std::lround(cx + rho * kDir[k])), static_cast<int>(std::lround(cy + rho * kDir[16 + k])));
+  std::nth_element(v, v + 4, v + 16);
+  std::nth_element(v + 5, v + 12, v + 16);  // v[4..11]: the middle 8
+  double sum = 0;
+  for (int k = 4; k < 12; ++k) sum += v[k];
+  const double middle = sum / 8;
+  return v[12] - middle > 3 * result_.summary.noise_sigma ? std::numeric_limits<double>::quiet_NaN() : middle;
+}
+
+// The stickers' ground. The surrounds of about 64 compact components (every k-th: each circle's
+// pixels are out of the cache) are compared with the background there; where a third of them, 5
+// or more, lie 1.5σ under it, the stickers are darker than the part, and their ground is the
+// median of those (glints and cable ties lie on the part, and ring sectors have no surround). On
+// a uniform ground a surround (a mean of 8 pixels) is 1.5σ under the background once in about
+// 4000. Each
+// target's background is then its own surround, kept within 3σ of that ground (an occluder over
+// part of its circle, a neighbour's ring across it) and not above the background (Measure).
+template <typename T>
+void Detector::StickerGround(const ImageView<T>& im) {
+  DetectionSummary& s = result_.summary;
+  sticker_ground_ = std::numeric_limits<double>::quiet_NaN();
+  s.sticker_ground_dn = sticker_ground_;
+  const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px, r_max = options_.max_radius_px;
+  surrounds_.clear();
+  int n_surrounds = 0;
+  const std::size_t stride = std::max<std::size_t>(1, comps_.size() / 64);
+  for (std::size_t i = 0; i < comps_.size(); i += stride) {
+    const Component& c = comps_[i];
+    if (c.deferred || c.edge || c.area < min_area || c.x1 - c.x0 > 2 * r_max + 4 || c.y1 - c.y0 > 2 * r_max + 4) continue;
+    const double v = Surround(im, c);
+    if (std::isnan(v)) continue;
+    ++n_surrounds;
+    if (v < BackgroundAt(c.sum_x / c.area, c.sum_y / c.area) - 1.5 * s.noise_sigma) surrounds_.push_back(static_cast<float>(v));
+  }
+  const int n_dark = static_cast<int>(surrounds_.size());
+  if (n_dark < 5 || 3 * n_dark < n_surrounds) return;
+  sticker_ground_ = s.sticker_ground_dn = Percentile(surrounds_.data(), surrounds_.data() + n_dark, 0.5);
+}
+
 // Shape of one component: the half-maximum level between its local background and its peak,
 // sub-pixel edge points where that level is crossed between 4-neighbours, and a least-squares
 // conic through them. Rejects what is not a clean ellipse.
@@ -1543,7 +1603,11 @@ bool Detector::Measure(const ImageView<T>& im, const Component& c, Candidate* ou
     for (int x = r.x0; x <= r.x1; ++x) peak_dn = std::max(peak_dn, static_cast<int>(row[x]));
   }
   const double peak = peak_dn;
-  const double bg = BackgroundAt(0.5 * (c.x0 + c.x1), 0.5 * (c.y0 + c.y1));
+  double bg = BackgroundAt(0.5 * (c.x0 + c.x1), 0.5 * (c.y0 + c.y1));
+  if (!std::isnan(sticker_ground_)) {  // stickers darker than the part (StickerGround)
+    const double own = Surround(im, c), tol = 3 * s.noise_sigma;
+    bg = std::min(bg, std::isnan(own) ? sticker_ground_ : std::clamp(own, sticker_ground_ - tol, sticker_ground_ + tol));
+  }
   const double half = bg + 0.5 * (peak - bg);
   // Half-maximum set (mask value 2) and its moments; a pixel is >= half iff it is >= ceil(half).
   const int half_px = static_cast<int>(std::ceil(half));

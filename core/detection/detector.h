@@ -14,6 +14,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -74,9 +75,13 @@ struct DetectionSummary {
   double noise_sigma = 0;    // DN
   double background_median = 0;  // DN
   // A read 0 sector whose mean is under this is taken as hidden by an occluder, at the median
-  // background and the median contrast of the rings read; NaN if none was. At or under 0 a dark
-  // occluder cannot be seen (docs/detection.md, "On a black or dim ground").
-  double occluder_level_dn = 0;
+  // background (or the stickers' ground, below) and the median contrast of the rings read; NaN if
+  // none was. At or under 0 a dark occluder cannot be seen (docs/detection.md, "On a black or dim
+  // ground").
+  double occluder_level_dn = std::numeric_limits<double>::quiet_NaN();
+  // The stickers' ground where it is clearly darker than the part around the targets (the
+  // background): each target's background is then its own surround (StickerGround); NaN where not.
+  double sticker_ground_dn = std::numeric_limits<double>::quiet_NaN();
 };
 
 struct DetectionResult {
@@ -141,6 +146,8 @@ class Detector {
   template <typename T> const DetectionResult& Process(const ImageView<T>& image);
   template <typename T> void Background(const ImageView<T>& image);
   template <typename T> void Segment(const ImageView<T>& image);
+  template <typename T> void StickerGround(const ImageView<T>& image);
+  template <typename T> double Surround(const ImageView<T>& image, const Component& c) const;
   template <typename T> bool Measure(const ImageView<T>& image, const Component& c, Candidate* out);
   template <typename T> void Decode(const ImageView<T>& image, Candidate* cand, const int* near = nullptr, int n_near = 0);
   template <typename T> bool Accept(const ImageView<T>& image, Candidate* cand, std::size_t next, std::size_t split_next);
@@ -177,6 +184,8 @@ class Detector {
   std::vector<int> parent_, label_, order_, comp_order_;
   std::vector<Component> comps_;
   std::vector<Candidate> cands_;
+  double sticker_ground_ = 0;  // the stickers' ground where darker than the part (StickerGround), else NaN
+  std::vector<float> surrounds_;  // of StickerGround
   // per blob
   std::vector<std::uint8_t> blob_mask_, split_mask_;
   std::vector<int> pixels_, stack_;

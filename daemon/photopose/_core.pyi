@@ -64,6 +64,7 @@ class DetectionSummary:
     noise_sigma: float
     background_median: float
     occluder_level_dn: float
+    sticker_ground_dn: float
 
 class Detections:
     """Targets of one frame; row i of every array is target i."""

@@ -44,6 +44,7 @@ class RenderOptions:
     vignetting: float = 0.15  # lens vignetting lost at the frame corner (quadratic in radius)
     background: float = 0.047  # background (black level + ambient) at the image centre
     background_slope: tuple = (0.018, 0.0)  # background change across the full width, height
+    surface: float = 0.0  # diffuse return of the surface around the targets, lit and shaded like them; their stickers hide it
     full_well_e: float = 17000.0  # electrons at full scale (gain 1): sets the shot noise
     read_noise_e: float = 100.0
     gain: float = 1.0
@@ -76,6 +77,7 @@ class RenderOptions:
         need(0 <= self.flash_falloff < 1, "flash_falloff must be in [0, 1)")
         need(0 <= self.vignetting < 1, "vignetting must be in [0, 1)")
         need(self.background >= 0, "background must be ≥ 0")
+        need(self.surface >= 0, "surface must be ≥ 0")
         need(len(self.background_slope) == 2 and all(math.isfinite(s) for s in self.background_slope), "background_slope must be 2 finite numbers")
         need(self.full_well_e > 0, "full_well_e must be > 0")
         need(self.read_noise_e >= 0, "read_noise_e must be ≥ 0")
@@ -379,6 +381,10 @@ def render_frame(camera: dict, W_from_P, scene: Scene, *, seed: int = 0, **optio
     centre_px = cam.project(C)
 
     signal = np.zeros((H, W), np.float32)
+    if opts.surface > 0:  # under the targets, so that their stickers hide it
+        y, x = np.mgrid[0:H, 0:W].astype(np.float32)
+        rr = frame.radial2(np.stack([x, y], -1))
+        signal += (opts.surface * (1 - opts.flash_falloff * rr) * (1 - opts.vignetting * rr)).astype(np.float32)
     support_of, core_of = {}, {}
     records = []
     ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)  # rim samples of each target

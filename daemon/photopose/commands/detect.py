@@ -72,6 +72,10 @@ def field_codes(path: str, bits: int) -> list[int]:
     return codes
 
 
+def _finite(v: float) -> float | None:
+    return v if math.isfinite(v) else None
+
+
 def ground_warnings(summary, field_given: bool) -> list[str]:
     """What the frame's exposure keeps the detector from seeing: on a black or dim ground a dark
     occluder is no darker than the targets' own dark (docs/detection.md, "On a black or dim
@@ -79,7 +83,8 @@ def ground_warnings(summary, field_given: bool) -> list[str]:
     level, sigma = summary.occluder_level_dn, summary.noise_sigma
     if not (math.isfinite(level) and level < sigma):
         return []
-    return [f"background {summary.background_median:.1f} DN: an occluder over a ring is seen only where darker than "
+    ground = min(summary.background_median, summary.sticker_ground_dn) if math.isfinite(summary.sticker_ground_dn) else summary.background_median
+    return [f"targets' ground {ground:.1f} DN: an occluder over a ring is seen only where darker than "
             f"{level:.1f} DN, which is not clear of black (noise {sigma:.2f} DN), so a ring that a dark occluder partly "
             f"hides may be read as another valid code; raise the camera's black level (to about 0.03 of full scale)"
             + ("" if field_given else " or give --field")]
@@ -101,15 +106,16 @@ def run(args) -> int:
     targets = targets_json(det)
     s = det.summary
     warnings = ground_warnings(s, bool(args.field))
-    level = s.occluder_level_dn if math.isfinite(s.occluder_level_dn) else None
     data = {"image": args.image, "bits": args.bits, "targets": targets, "n_targets": len(targets), "n_coded": s.coded,
-            "background_dn": s.background_median, "noise_dn": s.noise_sigma, "occluder_level_dn": level, "warnings": warnings}
+            "background_dn": s.background_median, "noise_dn": s.noise_sigma, "sticker_ground_dn": _finite(s.sticker_ground_dn),
+            "occluder_level_dn": _finite(s.occluder_level_dn), "warnings": warnings}
     if args.field:
         data |= {"field": args.field, "n_unlisted": s.codes_unlisted}
     unlisted = f", {s.codes_unlisted} rings read as codes not in {args.field}" if args.field else ""
     lines = [
         f"{args.image}: {len(targets)} targets, {s.coded} coded (N={args.bits}){unlisted}; "
-        f"background {s.background_median:.1f} DN, noise {s.noise_sigma:.2f} DN",
+        f"background {s.background_median:.1f} DN, noise {s.noise_sigma:.2f} DN"
+        + (f", stickers {s.sticker_ground_dn:.1f} DN" if math.isfinite(s.sticker_ground_dn) else ""),
         f"  {'id':>6} {'x':>10} {'y':>10} {'a':>7} {'b':>7} {'angle':>7} {'area':>7} {'peak':>7}",
     ]
     lines += [
