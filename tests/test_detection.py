@@ -44,6 +44,31 @@ def test_samples_centres_and_ids(samples):
     assert rms < 0.015, f"centre RMS {rms:.4f} px against truth"
 
 
+@pytest.mark.parametrize("delta_dn", [10, 50])
+def test_samples_on_a_part_lighter_than_their_stickers(samples, delta_dn):
+    # The samples' renderer draws each sticker at the background's level. Here the part beyond
+    # each sticker (3.3 a for a coded target, 2.3 a for a plain one, its edge blurred) is made
+    # delta_dn lighter: session 19's detector found no target at 10 DN (docs/detection.md,
+    # "Stickers darker than the part"); every count must be as on the samples themselves.
+    import cv2
+
+    truth = _sample_truth(samples)
+    for frame in truth["images"]:
+        image = read_image(samples / frame["image"])
+        plain = photopose.detect(image, bits=truth["bits"])
+        part = np.ones(image.shape, np.float32)
+        for (x, y), (a, _), coded in zip(plain.xy, plain.axes, plain.coded):
+            centre, radius = (round(x * 16), round(y * 16)), round((3.3 if coded else 2.3) * a * 16)
+            cv2.circle(part, centre, radius, 0.0, -1, cv2.LINE_AA, 4)
+        lit = np.clip(image + delta_dn * cv2.GaussianBlur(part, (0, 0), 0.8), 0, 255).round().astype(np.uint8)
+        det = photopose.detect(lit, bits=truth["bits"])
+        m, m0 = match(det, frame["targets"], image.shape), match(plain, frame["targets"], image.shape)
+        assert det.summary.sticker_ground_dn < det.summary.background_median - delta_dn / 2
+        assert len(m.errors) == len(m0.errors) and m.n_decoded == m0.n_decoded == m.n_coded, frame["image"]
+        assert m.wrong_ids == [] and m.false_positives_inside == []
+        assert np.sqrt((m.errors**2).sum(axis=1).mean()) < 0.015
+
+
 def _field_codes(samples):
     from photopose.io import read_field
 
