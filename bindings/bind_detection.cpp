@@ -140,7 +140,7 @@ PHOTOPOSE_BINDING(detection, 20) {
       .def_readonly("sticker_ground_dn", &DetectionSummary::sticker_ground_dn,
                     "DN: the targets' own ground where their stickers are clearly darker than the background; NaN where not")
       .def_readonly("occluder_level_dn", &DetectionSummary::occluder_level_dn,
-                    "DN: a read 0 sector darker than this is taken as hidden (median background and ring); NaN if no ring was read")
+                    "DN: a read 0 sector darker than this is taken as hidden (median ring, at the background or the stickers' ground); NaN if no ring was read")
       .def("__repr__", [](const DetectionSummary& s) {
         return py::str("DetectionSummary(targets={}, coded={}, components={}, rejected_size={}, rejected_edge={}, "
                        "rejected_shape={}, rejected_context={}, ring_segments={}, rings_unread={}, noise_sigma={:.2f})")

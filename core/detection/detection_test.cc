@@ -702,8 +702,11 @@ TEST(Detector, TargetsOnALighterPartAreFoundAndRead) {
     const DetectionResult& r = det.Detect(s.View());
     EXPECT_EQ(r.targets.size(), 8u) << seed;
     EXPECT_EQ(r.summary.coded, 4) << seed;
-    for (const Target& t : r.targets)
-      if (t.id >= 0) EXPECT_TRUE(std::find(codes.begin(), codes.end(), t.id) != codes.end());
+    for (const Target& t : r.targets) {
+      if (t.id >= 0) {
+        EXPECT_TRUE(std::find(codes.begin(), codes.end(), t.id) != codes.end());
+      }
+    }
     EXPECT_NEAR(r.summary.sticker_ground_dn, 12, 1.5) << seed;
   }
 }

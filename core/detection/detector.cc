@@ -732,6 +732,13 @@ int Detector::Find(int i) {
   return i;
 }
 
+// Too small to be a dot of min_radius_px at threshold, or too wide for one of max_radius_px.
+bool Detector::OutOfSize(const Component& c) const {
+  const double r_max = options_.max_radius_px;
+  return c.area < 0.5 * kPi * options_.min_radius_px * options_.min_radius_px || c.x1 - c.x0 > 2 * r_max + 4 ||
+         c.y1 - c.y0 > 2 * r_max + 4;
+}
+
 double Detector::BackgroundAt(double x, double y) const {
   const double cell = options_.cell_px;
   const double u = std::clamp(x / cell - 0.5 + 0.5 / cell, 0.0, grid_w_ - 1.0);
@@ -770,15 +777,13 @@ const DetectionResult& Detector::Process(const ImageView<T>& image) {
     return a.deferred != b.deferred ? b.deferred : a.area > b.area;
   });
   cands_.clear();
-  const double r_max = options_.max_radius_px;
-  const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px;
   for (std::size_t i = 0; i < comp_order_.size(); ++i) {
     const Component& c = comps_[comp_order_[i]];
     if (c.suppressed) {
       ++s.ring_segments;
       continue;
     }
-    if (c.area < min_area || c.x1 - c.x0 > 2 * r_max + 4 || c.y1 - c.y0 > 2 * r_max + 4) {
+    if (OutOfSize(c)) {
       ++s.rejected_size;
       continue;
     }
@@ -1537,17 +1542,14 @@ void Detector::Segment(const ImageView<T>& im) {
 // circles cross their neighbours).
 template <typename T>
 double Detector::Surround(const ImageView<T>& im, const Component& c) const {
-  static const std::array<double, 32> kDir = [] {
-    std::array<double, 32> d{};
-    for (int k = 0; k < 16; ++k) d[k] = std::cos(k * kPi / 8), d[16 + k] = std::sin(k * kPi / 8);
-    return d;
-  }();
+  static_assert(kAround == 32, "the circle takes every other of AroundUnit's directions");
+  const auto& u = AroundUnit();
   const double n = static_cast<double>(c.area), cx = c.sum_x / n, cy = c.sum_y / n, rho = 1.4 * std::sqrt(n / kPi);
   if (cx - rho < 0 || cy - rho < 0 || cx + rho > im.width - 1 || cy + rho > im.height - 1)
     return std::numeric_limits<double>::quiet_NaN();
   float v[16];
   for (int k = 0; k < 16; ++k)
-    v[k] = im(static_cast<int>(std::lround(cx + rho * kDir[k])), static_cast<int>(std::lround(cy + rho * kDir[16 + k])));
+    v[k] = im(static_cast<int>(std::lround(cx + rho * u[2 * k])), static_cast<int>(std::lround(cy + rho * u[kAround + 2 * k])));
   std::nth_element(v, v + 4, v + 16);
   std::nth_element(v + 5, v + 12, v + 16);  // v[4..11]: the middle 8
   double sum = 0;
@@ -1561,21 +1563,20 @@ double Detector::Surround(const ImageView<T>& im, const Component& c) const {
 // or more, lie 1.5σ under it, the stickers are darker than the part, and their ground is the
 // median of those (glints and cable ties lie on the part, and ring sectors have no surround). On
 // a uniform ground a surround (a mean of 8 pixels) is 1.5σ under the background once in about
-// 4000. Each
-// target's background is then its own surround, kept within 3σ of that ground (an occluder over
-// part of its circle, a neighbour's ring across it) and not above the background (Measure).
+// 4000. Each target's background is then its own surround, kept within 3σ of that ground (an
+// occluder over part of its circle, a neighbour's ring across it) and not above the background
+// (Measure).
 template <typename T>
 void Detector::StickerGround(const ImageView<T>& im) {
   DetectionSummary& s = result_.summary;
   sticker_ground_ = std::numeric_limits<double>::quiet_NaN();
   s.sticker_ground_dn = sticker_ground_;
-  const double min_area = 0.5 * kPi * options_.min_radius_px * options_.min_radius_px, r_max = options_.max_radius_px;
   surrounds_.clear();
   int n_surrounds = 0;
   const std::size_t stride = std::max<std::size_t>(1, comps_.size() / 64);
   for (std::size_t i = 0; i < comps_.size(); i += stride) {
     const Component& c = comps_[i];
-    if (c.deferred || c.edge || c.area < min_area || c.x1 - c.x0 > 2 * r_max + 4 || c.y1 - c.y0 > 2 * r_max + 4) continue;
+    if (c.deferred || c.edge || OutOfSize(c)) continue;
     const double v = Surround(im, c);
     if (std::isnan(v)) continue;
     ++n_surrounds;

@@ -164,6 +164,7 @@ class Detector {
   template <typename T> std::uint32_t OverlaidSectors(const ImageView<T>& image, const Candidate& c, std::uint32_t crossed) const;
   template <typename T> bool Confirmed(const ImageView<T>& image, const Candidate& c, const Candidate& o, int k) const;
   double BackgroundAt(double x, double y) const;
+  bool OutOfSize(const Component& c) const;
   int Find(int i);
 
   DetectionOptions options_;

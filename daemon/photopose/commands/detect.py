@@ -83,7 +83,7 @@ def ground_warnings(summary, field_given: bool) -> list[str]:
     level, sigma = summary.occluder_level_dn, summary.noise_sigma
     if not (math.isfinite(level) and level < sigma):
         return []
-    ground = min(summary.background_median, summary.sticker_ground_dn) if math.isfinite(summary.sticker_ground_dn) else summary.background_median
+    ground = summary.sticker_ground_dn if math.isfinite(summary.sticker_ground_dn) else summary.background_median  # as occluder_level_dn
     return [f"targets' ground {ground:.1f} DN: an occluder over a ring is seen only where darker than "
             f"{level:.1f} DN, which is not clear of black (noise {sigma:.2f} DN), so a ring that a dark occluder partly "
             f"hides may be read as another valid code; raise the camera's black level (to about 0.03 of full scale)"
