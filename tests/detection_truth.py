@@ -94,6 +94,20 @@ class RenderedStats:
         return float(np.sqrt((e**2).sum(axis=1).mean())) if len(e) else float("nan")
 
 
+def rendered_frame(seed: int, *, bits: int = 14, **render_options):
+    """The frame of `seed` as evaluate_rendered renders it: a sample-like field of `bits`-sector
+    rings seen from a random pose, blur σ 0.6–0.9 px. Returns (Rendered, Scene, W_from_P)."""
+    from photopose_mocks import render, scenes
+
+    rng = np.random.default_rng(seed)
+    n_coded = min(50, len(scenes.valid_codes(bits)))
+    scene = scenes.sample_like_field(seed=seed, bits=bits, n_coded=n_coded, n_plain=120 - n_coded)
+    W_from_P = scenes.random_view(rng, scene)
+    frame = render.render_frame(scenes.sample_camera(), W_from_P, scene, seed=seed,
+                                blur_sigma_px=float(rng.uniform(0.6, 0.9)), **render_options)
+    return frame, scene, W_from_P
+
+
 def evaluate_rendered(seeds, *, bits: int = 14, field_codes: bool = False, **render_options) -> RenderedStats:
     """Renders a sample-like field from a random pose per seed (blur σ 0.6–0.9 px) and scores
     photopose.detect against the truth: centres of fully visible targets, IDs of every target
@@ -104,16 +118,10 @@ def evaluate_rendered(seeds, *, bits: int = 14, field_codes: bool = False, **ren
     import time
 
     import photopose
-    from photopose_mocks import render, scenes
 
     stats = RenderedStats()
-    camera = scenes.sample_camera()
-    n_coded = min(50, len(scenes.valid_codes(bits)))
     for seed in seeds:
-        rng = np.random.default_rng(seed)
-        scene = scenes.sample_like_field(seed=seed, bits=bits, n_coded=n_coded, n_plain=120 - n_coded)
-        r = render.render_frame(camera, scenes.random_view(rng, scene), scene, seed=seed,
-                                blur_sigma_px=float(rng.uniform(0.6, 0.9)), **render_options)
+        r, scene, _ = rendered_frame(seed, bits=bits, **render_options)
         t0 = time.perf_counter()
         known = [int(i) for i in scene.ids[scene.coded]] if field_codes else None
         det = photopose.detect(r.image, bits=bits, known_codes=known)

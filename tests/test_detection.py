@@ -230,16 +230,10 @@ def test_cli_with_a_field(samples):
 def test_cli_warns_of_a_ground_too_dark_to_show_occluders(tmp_path):
     # A frame of the bench's row 2 on a black ground (docs/detection.md, "On a black or dim
     # ground"): a dark occluder is no darker than the targets' dark, and the command says so.
-    render = pytest.importorskip("photopose_mocks.render", reason="renderer not available")
-    from photopose_mocks import scenes
+    pytest.importorskip("photopose_mocks.render", reason="renderer not available")
+    from detection_truth import ROW_2, rendered_frame
 
-    from detection_truth import ROW_2
-
-    seed = 2320
-    rng = np.random.default_rng(seed)
-    scene = scenes.sample_like_field(seed=seed, bits=14, n_coded=50, n_plain=70)
-    frame = render.render_frame(scenes.sample_camera(), scenes.random_view(rng, scene), scene, seed=seed,
-                                blur_sigma_px=float(rng.uniform(0.6, 0.9)), background=0.0, background_slope=(0.0, 0.0), **ROW_2)
+    frame, _, _ = rendered_frame(2320, background=0.0, background_slope=(0.0, 0.0), **ROW_2)
     write_image(tmp_path / "black.png", frame.image)
     r = run_cli("detect", tmp_path / "black.png", "--json")
     assert r.returncode == 0, r.stderr

@@ -40,20 +40,15 @@ def test_rendered_frames(seed):
 def test_wrong_ids_of_a_black_ground_do_not_reach_the_pose(seed, field_codes):
     # On a black ground (background 0) a dark occluder is no darker than the targets' own dark,
     # and one that hides two 1 sectors of a ring with its edges in 0 sectors leaves the image of
-    # another valid code (docs/detection.md, "On a black ground"). In these frames of the bench's
-    # row 2 rendered so, the detector reports one: 2320's 3579 as 507; 2386's 1771 as 221 and
-    # 2594's 1723 as 187, with the field's codes too, as those are codes of targets in view (an
-    # ID detected twice is not used). Resection must keep the pose right and use no point under
-    # a wrong ID.
-    from detection_truth import ROW_2
+    # another valid code (docs/detection.md, "On a black or dim ground"). In these frames of the
+    # bench's row 2 rendered so, the detector reports one: 2320's 3579 as 507; 2386's 1771 as 221
+    # and 2594's 1723 as 187, with the field's codes too, as those are codes of targets in view
+    # (an ID detected twice is not used). Resection must keep the pose right and use no point
+    # under a wrong ID.
+    from detection_truth import ROW_2, rendered_frame
 
-    scene = scenes.sample_like_field(seed=seed, bits=14, n_coded=50, n_plain=70)
-    cam_d = scenes.sample_camera()
-    cam = photopose.Camera.from_dict(cam_d)
-    rng = np.random.default_rng(seed)
-    W_from_P = scenes.random_view(rng, scene)
-    frame = render.render_frame(cam_d, W_from_P, scene, seed=seed, blur_sigma_px=float(rng.uniform(0.6, 0.9)),
-                                background=0.0, background_slope=(0.0, 0.0), **ROW_2)
+    frame, scene, W_from_P = rendered_frame(seed, background=0.0, background_slope=(0.0, 0.0), **ROW_2)
+    cam = photopose.Camera.from_dict(scenes.sample_camera())
     known = [int(i) for i in scene.ids[scene.coded]] if field_codes else None
     det = photopose.detect(frame.image, known_codes=known)
     r = photopose.resect(det, cam, scene.field())
